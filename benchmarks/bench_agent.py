@@ -9,7 +9,13 @@ p50 / p99 / max from the agent's own per-period timing (``Agent.timing``):
              measured in the same run: the ratio compute / control shows what the I/O costs
   jitter   = |period - 10 ms| between successive period starts (goal p99 <= 1 ms)
   missed   = late poses (no pose within 1.5 periods) + compute overruns (> 1 period); goal 0
-Then the pure per-period compute of estimator + cascade for each controller, without I/O.
+Then the pure per-period compute of estimator + cascade for each controller, without I/O,
+and two figures of the machine itself (``--skip-machine`` to leave them out):
+  paced    = the same fql-sni law run once per 10 ms (a sleep between periods, as in the
+             loop) against back to back: how much slower code runs with cold caches and
+             branch predictors; the loop pays this factor on every period
+  io floor = an empty loop at 100 Hz: UDP datagram read -> one datagram sent, no control law
+             (the part of "compute" that is the operating system's)
 Prints figures; never asserts (shared machines are noisy).
 
     python benchmarks/bench_agent.py --duration 60        (or: fqlsni bench agent --duration 10)
@@ -101,12 +107,78 @@ def pure_compute(n: int = 3000) -> list[tuple[str, str, float, float]]:
     return out
 
 
+def paced_compute(n: int = 700, period_s: float = 0.01) -> dict[str, tuple[float, float]]:
+    """fql-sni attitude estimator + cascade, back to back and once per period (ms p50, p99)."""
+    from offboard.agent.cascade import Cascade, CascadeConfig, Origin
+    from offboard.agent.estimator import StateEstimator
+    from offboard.agent.hover import HoverThrustEstimator
+    from offboard.mission import Trajectory, resolve
+    from sitl_bridge.mocap import Pose
+
+    traj = Trajectory(resolve("square"))
+    out = {}
+    for label, pause in (("back to back", 0.0), (f"one per {period_s * 1e3:g} ms", period_s)):
+        cas, est, hov = Cascade(CascadeConfig()), StateEstimator(), HoverThrustEstimator(0.45)
+        o = Origin((0.0, 0.0, 0.0), 0.0)
+        ts = []
+        for k in range(n):
+            if pause:
+                time.sleep(pause)
+            pose = Pose(1_000_000 + 10_000 * k, (0.01 * math.sin(0.01 * k), 0.0, -1.0), (1.0, 0.0, 0.0, 0.0))
+            ref = traj(6.0 + 0.01 * k)
+            t0 = time.perf_counter()
+            st = est.update(pose)
+            cas.step(st, ref, o, 0.01, hov)
+            ts.append(time.perf_counter() - t0)
+        a = np.asarray(ts[100:]) * 1e3
+        out[label] = (float(np.percentile(a, 50)), float(np.percentile(a, 99)))
+    return out
+
+
+def io_floor(n: int = 700, period_s: float = 0.01) -> tuple[float, float]:
+    """Read a 48-byte datagram (sent by another process every period), send an 80-byte one:
+    read -> sent (ms p50, p99), the loop's I/O without any control law."""
+    import socket
+    import subprocess
+    import sys
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    sender = subprocess.Popen([sys.executable, "-c", (
+        "import socket, time\n"
+        "s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)\n"
+        f"t = time.monotonic()\nfor _ in range({n}):\n"
+        f"    t += {period_s}\n    time.sleep(max(0.0, t - time.monotonic()))\n"
+        f"    s.sendto(bytes(48), ('127.0.0.1', {rx.getsockname()[1]}))\n")])
+    rx.settimeout(2.0)
+    ts = []
+    try:
+        for _ in range(n):
+            try:
+                rx.recv(2048)
+            except TimeoutError:
+                break
+            t0 = time.perf_counter()
+            rx.sendto(bytes(80), sink.getsockname())
+            ts.append(time.perf_counter() - t0)
+            sink.recv(2048)  # the reply is drained after the measurement
+    finally:
+        sender.wait(timeout=n * period_s + 10)
+        rx.close()
+        sink.close()
+    a = np.asarray(ts[50:] or [math.nan]) * 1e3
+    return float(np.percentile(a, 50)), float(np.percentile(a, 99))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=60.0, help="seconds of 100 Hz hover in real time")
     ap.add_argument("--controller", default="fql-sni")
     ap.add_argument("--setpoint", default="attitude", choices=("attitude", "rates"))
     ap.add_argument("--skip-flight", action="store_true", help="only the pure compute figures")
+    ap.add_argument("--skip-machine", action="store_true", help="leave out the paced / io floor figures")
     ap.add_argument("--pin", metavar="SIM,AGENT", default=None,
                     help="pin the simulator and the agent to these CPU cores, e.g. 0,1 (as on a "
                          "companion computer); default: let the OS schedule both")
@@ -127,7 +199,7 @@ def main(argv=None) -> int:
         if ctrl.size and comp.size:
             print(f"  {'ratio compute/control':22s} p50 {np.percentile(comp, 50) / np.percentile(ctrl, 50):7.2f}"
                   f"      p99 {np.percentile(comp, 99) / np.percentile(ctrl, 99):7.2f}")
-        print(_line("logging (after send)", ser["log"]))
+        print(_line("after send (log etc.)", ser["log"]))
         print(_line("period jitter", ser["jitter"], "(goal p99 <= 1 ms)"))
         print(f"  missed periods         {c['late_poses'] + c['overruns']} ({c['late_poses']} late poses, "
               f"{c['overruns']} overruns; {c.get('skipped_poses', 0)} stale poses skipped)   (goal 0)")
@@ -136,6 +208,15 @@ def main(argv=None) -> int:
     print("pure compute per period (estimator + cascade, no I/O):")
     for kind, sp, p50, p99 in pure_compute():
         print(f"  {kind:9s} {sp:8s}  p50 {p50:.3f} ms  p99 {p99:.3f} ms")
+    if not a.skip_machine:
+        print("this machine:")
+        paced = paced_compute()
+        for label, (p50, p99) in paced.items():
+            print(f"  fql-sni law {label:14s} p50 {p50:.3f} ms  p99 {p99:.3f} ms")
+        (b50, b99), (c50, c99) = paced.values()
+        print(f"  {'cold factor (paced/back to back)':30s} p50 {c50 / b50:5.2f}   p99 {c99 / b99:5.2f}")
+        f50, f99 = io_floor()
+        print(f"  io floor (read -> sent, no law) p50 {f50:.3f} ms  p99 {f99:.3f} ms")
     return 0
 
 

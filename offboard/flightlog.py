@@ -6,7 +6,8 @@
   (end of flight, crash, Ctrl-C: ``close()`` runs in the agent's ``finally``; an ``atexit``
   hook covers an interpreter exit without it). A crash loses at most that fraction of a
   second. If the writer falls behind and the queue is full, the row is dropped and counted
-  (``rows_dropped``), never lost silently. Columns: docs/agent.md.
+  (``rows_dropped``), never lost silently. With a ``quiet`` window (sitl_bridge.quiet) the
+  writer formats rows only while the control thread is idle. Columns: docs/agent.md.
 * events.jsonl: one JSON object per event, written and flushed at once (rare, off the
   per-period path).
 * summary.json: written at the start (status "running") and replaced atomically
@@ -62,13 +63,14 @@ class CsvWriterThread:
     """Formats and writes queued rows on its own thread; flushes every flush_interval_s."""
 
     def __init__(self, path: Path, columns: list[str], flush_interval_s: float, queue_rows: int,
-                 counters: LogCounters) -> None:
+                 counters: LogCounters, quiet=None) -> None:
         self._file = open(path, "w", newline="")
         self._csv = csv.writer(self._file)
         self._csv.writerow(columns)
         self._file.flush()
         self.flush_interval_s = flush_interval_s
         self.counters = counters
+        self.quiet = quiet  # a sitl_bridge.quiet.QuietWindow: format rows outside its windows
         self.queue: queue.Queue = queue.Queue(maxsize=queue_rows)
         self._thread = threading.Thread(target=self._run, name="flightlog-writer", daemon=True)
         self._thread.start()
@@ -92,6 +94,8 @@ class CsvWriterThread:
             if item is _STOP:
                 break
             if item is not None:
+                if self.quiet is not None:
+                    self.quiet.hold()
                 try:
                     self._csv.writerow(format_row(item))
                     c.rows_written += 1
@@ -131,7 +135,7 @@ class CsvWriterThread:
 
 class FlightLog:
     def __init__(self, directory: str | Path, columns: list[str], flush_interval_s: float = FLUSH_INTERVAL_S,
-                 queue_rows: int = QUEUE_ROWS):
+                 queue_rows: int = QUEUE_ROWS, quiet=None):
         self.dir = Path(directory)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.columns = list(columns)
@@ -139,7 +143,7 @@ class FlightLog:
         self.events_path = self.dir / "events.jsonl"
         self.summary_path = self.dir / "summary.json"
         self.counters = LogCounters()
-        self._writer = CsvWriterThread(self.csv_path, self.columns, flush_interval_s, queue_rows, self.counters)
+        self._writer = CsvWriterThread(self.csv_path, self.columns, flush_interval_s, queue_rows, self.counters, quiet)
         self._events_file = open(self.events_path, "w")
         self.events: list[dict] = []
         self.closed = False

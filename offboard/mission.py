@@ -266,9 +266,12 @@ class Trajectory:
         d = self._derivs(p, max(tau, 0.0), self.entry[i])
         acc = [d["x"][1], d["y"][1], d["h"][1]]
         if preview_s is not None:
+            ahead: dict[float, dict] = {}  # one evaluation per distinct preview
             for j, (ch, pv) in enumerate(zip(("x", "y", "h"), preview_s)):
                 if pv > 0:
-                    acc[j] = self.derivs_at(t_s + pv)[ch][1]
+                    if pv not in ahead:
+                        ahead[pv] = self.derivs_at(t_s + pv)
+                    acc[j] = ahead[pv][ch][1]
         return RefPoint(t_s, i, p.name or p.kind, v["x"], v["y"], v["h"], v["yaw"],
                         v.get("roll"), v.get("pitch"), t_s >= self.end_s,
                         d["x"][0], d["y"][0], d["h"][0], *acc)

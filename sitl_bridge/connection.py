@@ -24,6 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from . import px4_modes
 from .commands import CommandsMixin
+from .quiet import QuietWindow
 from .timesync import TimeSyncEstimator
 from .transport import TransportError, open_transport
 from .urls import Endpoint, parse_url
@@ -172,6 +173,10 @@ class Link(CommandsMixin):
         self.timesync = TimeSyncEstimator()
         self._ts_pending: dict[int, int] = {}
         self.rx_error: BaseException | None = None
+        # a control loop's QuietWindow: the receive and heartbeat threads wait in its windows
+        # (sitl_bridge.quiet); arrival times are stamped before waiting
+        self.quiet: QuietWindow | None = None
+        self._rx_ns = 0  # monotonic ns when the datagram being dispatched was read
         self._stop = threading.Event()
         self._threads = [threading.Thread(target=self._rx_loop, name="mavlink-rx", daemon=True)]
         self.heartbeat_rate_hz = heartbeat_rate_hz
@@ -284,6 +289,10 @@ class Link(CommandsMixin):
                 data = self._transport.read(0.1)
                 if not data:
                     continue
+                self._rx_ns = time.monotonic_ns()
+                quiet = self.quiet
+                if quiet is not None:
+                    quiet.hold()
                 try:
                     msgs = self._rx.parse_buffer(data) or []
                 except Exception:  # malformed bytes never kill the link
@@ -310,7 +319,7 @@ class Link(CommandsMixin):
             self._on_timesync(m)
         elif t == "STATUSTEXT":
             text = m.text.decode(errors="replace") if isinstance(m.text, bytes) else m.text
-            self.statustexts.append((time.monotonic(), m.severity, text.rstrip("\x00")))
+            self.statustexts.append((self._rx_ns * 1e-9, m.severity, text.rstrip("\x00")))
             self.statustext_count += 1
         with self._subs_lock:
             subs = list(self._subs.get(t, ())) + list(self._subs.get("*", ()))
@@ -353,11 +362,11 @@ class Link(CommandsMixin):
         if not self.target_component:
             self.target_component = compid
         with self._status_cv:
-            self.status = VehicleStatus(m.custom_mode, m.base_mode, m.system_status, time.monotonic())
+            self.status = VehicleStatus(m.custom_mode, m.base_mode, m.system_status, self._rx_ns * 1e-9)
             self._status_cv.notify_all()
 
     def _on_timesync(self, m) -> None:
-        now = time.monotonic_ns()
+        now = self._rx_ns  # arrival, not handling: a held receive thread must not bias the RTT
         if m.tc1 == 0:  # a request: answer with our clock
             self.send_msg("timesync", now, m.ts1)
         elif m.ts1 in self._ts_pending:
@@ -367,6 +376,9 @@ class Link(CommandsMixin):
     def _periodic_loop(self) -> None:
         next_hb = next_ts = time.monotonic()
         while not self._stop.is_set():
+            quiet = self.quiet
+            if quiet is not None:
+                quiet.hold()
             now = time.monotonic()
             try:
                 if self.heartbeat_rate_hz > 0 and now >= next_hb:

@@ -5,25 +5,18 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("MAVLINK20", "1")
+from mavlink_sink import Sink  # noqa: E402  (tests/mavlink_sink.py)
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 from offboard.agent.fast_mavlink import AttitudeTargetPacker, OdometryForwarder  # noqa: E402
 from sitl_bridge.mocap import ForwardConfig, Pose, PoseForwarder  # noqa: E402
 
 
-class _Sink:
-    def __init__(self) -> None:
-        self.out: list[bytes] = []
-
-    def write(self, data: bytes) -> None:
-        self.out.append(data)
-
-
 class _Link:
     """The part of sitl_bridge.Link the packers use: send(msg) through a pymavlink MAVLink."""
 
     def __init__(self) -> None:
-        self.sink = _Sink()
+        self.sink = Sink()
         self.mav = M.MAVLink(self.sink, 245, 191)
 
     def send(self, msg) -> None:

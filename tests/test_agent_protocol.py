@@ -303,3 +303,23 @@ def test_link_loss_is_logged_and_the_agent_lands_by_itself(rig):
     peer.mav.heartbeat_send = peer_hb
     th.join(20)
     assert not th.is_alive()
+
+
+def test_reference_prepared_ahead_equals_the_reference_at_the_pose_time(rig):
+    peer, agent = rig(hold_s=1.0)
+    seen = []
+    prepared = agent._reference_ahead
+
+    def checked(t, s, rel):
+        ref = prepared(t, s, rel)
+        seen.append(ref == agent._reference(t, s, rel))
+        return ref
+
+    agent._reference_ahead = checked
+    th, out = run_agent(agent)
+    th.join(20)
+    assert out["summary"]["status"] == "completed"
+    # this peer stamps poses with its wall clock (not 10 ms apart exactly): the prepared
+    # reference is then recomputed, never reused for another time; the hit rate on the
+    # simulator's exact pose clock is asserted in test_fly_e2e
+    assert len(seen) > 100 and all(seen)

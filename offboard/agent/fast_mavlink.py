@@ -1,4 +1,5 @@
-"""The two messages the agent sends every period, packed with ``struct`` into reused buffers.
+"""The agent's per-period MAVLink, with ``struct``: the two messages it sends every period,
+packed into reused buffers, and the one it receives (ATT_POS_MOCAP), decoded directly.
 
 pymavlink's encoder builds a message object, a field list and a header per call (about 40-60 us
 per message here). The agent's hot path sends exactly two messages per period with a fixed
@@ -10,6 +11,11 @@ pymavlink's (tests/test_agent_fast_mavlink.py).
 Each packer is a duck-typed pymavlink message: ``Link.send(packer)`` calls ``packer.pack(mav)``
 with the link's own MAVLink object, so the sequence number, the system/component ids and the
 send lock stay the link's. A link that signs its messages gets pymavlink's encoder instead.
+
+``decode_att_pos_mocap`` reads the ATT_POS_MOCAP frames of one datagram (unsigned MAVLink 2,
+the form mocap bridges and our simulator send) with one CRC check and one ``unpack`` per
+frame, about a tenth of pymavlink's parser; anything else (MAVLink 1, signed frames, bytes
+between frames) returns None and the caller uses pymavlink's parser.
 """
 
 from __future__ import annotations
@@ -26,6 +32,9 @@ MAVLINK2_STX = 0xFD
 _HEADER = struct.Struct("<BBBBBBBHB")  # stx len incompat compat seq sysid compid msgid(lo16) msgid(hi8)
 _CRC = struct.Struct("<H")
 _ATT_TARGET = struct.Struct("<I4f4fBBB")  # SET_ATTITUDE_TARGET wire order: time, q, rates, thrust, ids, mask
+_MOCAP = struct.Struct("<Q4f3f")  # ATT_POS_MOCAP wire order without the covariance extension
+_MOCAP_ID = mavlink.MAVLINK_MSG_ID_ATT_POS_MOCAP
+_MOCAP_CRC_EXTRA = bytes((mavlink.MAVLink_att_pos_mocap_message.crc_extra,))
 _ODOMETRY = struct.Struct("<Q3f4f3f3f21f21fBBBBb")  # ODOMETRY wire order, MAVLink 2 extensions included
 ATTITUDE_MASK = 0b00000111  # ignore body rates: attitude + thrust
 RATES_MASK = 0b10000000  # ignore attitude: body rates + thrust
@@ -123,3 +132,36 @@ class OdometryForwarder:
                                        mavlink.MAV_ESTIMATOR_TYPE_VISION,
                                        self.cfg.quality).pack(mav, force_mavlink1=force_mavlink1)
         return self._f.frame(mav)
+
+
+def decode_att_pos_mocap(data: bytes) -> tuple[list[tuple], int, int] | None:
+    """The ATT_POS_MOCAP samples of one datagram of unsigned MAVLink 2 frames.
+
+    Returns ``(samples, foreign, bad)``: samples as ``(time_usec, (w, x, y, z), (x, y, z))``
+    tuples (q FRD -> NED, position NED m), the number of frames of other messages skipped and
+    of ATT_POS_MOCAP frames with a wrong CRC; None when the datagram is not a clean sequence
+    of unsigned MAVLink 2 frames (use pymavlink's parser then)."""
+    n = len(data)
+    off = 0
+    samples = []
+    foreign = bad = 0
+    while off < n:
+        if data[off] != MAVLINK2_STX or off + 12 > n:
+            return None
+        length, incompat = data[off + 1], data[off + 2]
+        end = off + 12 + length
+        if incompat != 0 or end > n:
+            return None
+        msg_id = data[off + 7] | (data[off + 8] << 8) | (data[off + 9] << 16)
+        if msg_id != _MOCAP_ID:
+            foreign += 1
+        elif x25crc(data[off + 1:off + 10 + length] + _MOCAP_CRC_EXTRA).crc != _CRC.unpack_from(data, end - 2)[0]:
+            bad += 1
+        else:
+            payload = data[off + 10:off + 10 + length]
+            if length < _MOCAP.size:  # MAVLink 2 drops trailing zero bytes
+                payload += bytes(_MOCAP.size - length)
+            t, w, qx, qy, qz, x, y, z = _MOCAP.unpack_from(payload)
+            samples.append((t, (w, qx, qy, qz), (x, y, z)))
+        off = end
+    return samples, foreign, bad

@@ -33,6 +33,7 @@ from offboard.flightlog import FLUSH_INTERVAL_S, FlightLog
 from offboard.mission import Mission, RefPoint, Trajectory
 from sitl_bridge.connection import Link
 from sitl_bridge.mocap import ForwardConfig, PoseForwarder
+from sitl_bridge.quiet import QuietWindow
 
 CHANNELS = ("x", "y", "z", "roll", "pitch", "yaw")
 VEHICLE_CLOCK_MESSAGES = ("ATTITUDE", "ATTITUDE_QUATERNION")  # time_boot_ms: the vehicle's clock
@@ -66,6 +67,7 @@ class AgentConfig:
     agent_land_speed_m_s: float = 0.5
     seed: int = 0
     log_flush_interval_s: float = FLUSH_INTERVAL_S  # flight.csv reaches the OS at least this often (wall)
+    quiet: bool = True  # hold background threads while a period runs (sitl_bridge.quiet)
 
     @property
     def period_s(self) -> float:
@@ -104,7 +106,8 @@ class Agent:
         self.progress = Progress()
         self.interrupts = 0
         self.counts = dict(periods=0, poses=0, late_poses=0, predicted=0, rejected_poses=0,
-                           overruns=0, hold_periods=0, limited=0, skipped_poses=0)
+                           overruns=0, hold_periods=0, limited=0, skipped_poses=0,
+                           refs_ahead=0)
         # per-period wall timing, ms: compute = pose returned by the source -> setpoint datagram
         # sent (everything the period does before the send; logging excluded); control = the pure
         # control law inside it (estimator + cascade + hover estimate); log = building and
@@ -124,7 +127,14 @@ class Agent:
         self._nan_body_head = (math.nan,) * 9  # sp_qw..sp_r, sp_thrust_norm, thrust_n of a row without a command
         self._ff_cols = ("x", "y", self.cascade.alt_channel)  # reference feed-forward, m/s^2
         self._nan_body_tail = (math.nan,) * (len(self.cascade.ch) + len(self._ff_cols) + len(self._gain_cols))
-        self.log = FlightLog(log_dir, self._columns(), cfg.log_flush_interval_s)
+        # keeps the link's receive thread and the log writer off the interpreter while a
+        # period runs (not the link's when the poses come through it)
+        self.quiet = QuietWindow() if cfg.quiet else QuietWindow(0.0, 0.0)
+        self._quiet_link = cfg.quiet and getattr(pose, "via_link", None) is not link
+        if self._quiet_link:
+            link.quiet = self.quiet
+        self.log = FlightLog(log_dir, self._columns(), cfg.log_flush_interval_s,
+                             quiet=self.quiet if cfg.quiet else None)
         self._rec: dict[str, list] = {k: [] for k in ("t", "kind") + tuple("ref_" + c for c in CHANNELS) + CHANNELS}
         self._phase_t0 = 0.0
         self._t_ctrl = math.nan
@@ -144,6 +154,9 @@ class Agent:
         self._texts_seen = link.statustext_count
         self._rate_est = cfg.clock_rate  # measured vehicle-clock rate (the simulator may lag)
         self._rate_ref: tuple[float, float] | None = None  # (wall, pose t) a second ago
+        self._after_send: tuple | None = None  # _check_touchdown's arguments, run after the send
+        self._ref_ahead: tuple | None = None  # (t, landing override, RefPoint) for the next pose
+        self._period_usec = int(round(cfg.period_s * 1e6))
 
     # --- public ---------------------------------------------------------------------
     def interrupt(self) -> None:
@@ -170,6 +183,9 @@ class Agent:
                     self._event("auto_land_failed", str(exc2))
             raise
         finally:
+            self.quiet.disable()
+            if self._quiet_link and self.link.quiet is self.quiet:
+                self.link.quiet = None
             self.runner.close()
             summary = self._summary()
             self.log.write_summary(summary)
@@ -191,6 +207,9 @@ class Agent:
             while (newer := self.pose.receive(0.0)) is not None:
                 pose = newer
                 self.counts["skipped_poses"] += 1
+            read = getattr(self.pose, "read_wall_s", math.nan)  # the datagram's read time
+            if read <= wall and wall - read < period_wall:
+                wall = read
         # next deadline: deadline_periods after this pose, or one more period after a miss
         if pose is not None:
             self._deadline_wall = wall + cfg.deadline_periods * period_wall
@@ -200,28 +219,52 @@ class Agent:
             self.period_ms.append((wall - self._last_loop_wall) * 1e3)
         self._last_loop_wall = wall
         self._control_s = 0.0
-        with self.link.batch():  # forwarded pose + setpoint leave in one datagram
+        self._after_send = None
+        with self.link.batch():  # what the period sends leaves in one datagram
             ran = self._period(pose, wall)
+        sent = time.monotonic()
+        # background threads may run until the next pose is due (sitl_bridge.quiet)
+        self.quiet.release(self._deadline_wall - (cfg.deadline_periods - 1.0) * period_wall, period_wall)
+        if pose is not None and self.forwarder is not None:
+            self.forwarder.forward(pose)  # to the vehicle's EKF, right after the setpoint
         if ran:
-            sent = time.monotonic()
             self.counts["periods"] += 1
             dt_wall = sent - wall  # pose in -> setpoint sent
             self.compute_ms.append(dt_wall * 1e3)
             self.control_ms.append(self._control_s * 1e3)
             if dt_wall > cfg.period_s / self._rate_est:
                 self.counts["overruns"] += 1
+            self._housekeeping(self._t)
             if self._pending_row is not None:
                 self._record(*self._pending_row)
                 self._pending_row = None
                 self.log_ms.append((time.monotonic() - sent) * 1e3)
+
+    def _housekeeping(self, t: float) -> None:
+        """After the setpoint has left: what does not shape this period's setpoint (the
+        hover-thrust estimate, touchdown, vehicle messages, command results, link and mode
+        watch). Its decisions act from the
+        next period on (10 ms later), as in a PX4 module's own cycle."""
+        if self._after_send is not None:
+            t, s, ref, rel, cmd, dt = self._after_send
+            self._after_send = None
+            # the hover-thrust estimate learns from the thrust just sent (used from the next period)
+            airborne = rel[2] > 0.15
+            tilt = math.acos(max(-1.0, min(1.0, math.cos(s.euler_rad[0]) * math.cos(s.euler_rad[1]))))
+            self.hover.update(cmd.thrust_norm, tilt, -s.acc_ned_m_s2[2], dt, airborne, cmd.saturated)
+            self._check_touchdown(t, s, ref, rel)
+        self._drain_statustext()
+        self._poll_commands(t)
+        self._check_link(t)
+        if self.phase == "flying":
+            self._watch_mode(t)
+        self._prepare_next_reference()
 
     def _period(self, pose, wall: float) -> bool:
         """One control period on this pose (or a prediction); False if nothing ran."""
         cfg = self.cfg
         state: State | None = None
         if pose is not None:
-            if self.forwarder is not None:
-                self.forwarder.forward(pose)
             c0 = time.perf_counter()
             state = self.estimator.update(pose)
             self._control_s += time.perf_counter() - c0
@@ -291,9 +334,6 @@ class Agent:
 
     def _step(self, s: State, t: float, age: float, wall: float) -> None:
         cfg = self.cfg
-        self._drain_statustext()
-        self._poll_commands(t)
-        self._check_link(t)
         ph = self.phase
         hover = self.hover
         yaw_now = s.euler_rad[2]
@@ -349,10 +389,7 @@ class Agent:
             elif t - self._phase_t0 > self.cfg.command_retry_s and not self.runner.busy:
                 self._release(t, "disarm not confirmed: AUTO.LAND")
             return
-        # --- flying ---
-        self._watch_mode(t)
-        if self.phase != "flying":
-            return
+        # --- flying --- (the mode watch runs after the send, see _housekeeping)
         if self.interrupts >= 2:
             self._event("interrupt", "second Ctrl-C: AUTO.LAND")
             self._release(t, "second Ctrl-C")
@@ -380,7 +417,7 @@ class Agent:
         if watch == safety.PREDICT:
             self.counts["predicted"] += 1
         rel = self._rel(s)
-        ref = self._reference(t, s, rel)
+        ref = self._reference_ahead(t, s, rel)
         breach = safety.check_fence(rel[0], rel[1], rel[2], self.mission.limits)
         if breach is not None and self._land_override is None:
             self._event("geofence", str(breach))
@@ -400,16 +437,13 @@ class Agent:
             return
         c0 = time.perf_counter()
         cmd = self.cascade.step(s, ref, self.origin, dt, hover)
+        self._control_s += time.perf_counter() - c0
+        self._send(cmd.quat_wxyz, cmd.thrust_norm, cmd, t)
         self._last_cmd = cmd
         if cmd.limited:
             self.counts["limited"] += 1
-        airborne = rel[2] > 0.15
-        tilt = math.acos(max(-1.0, min(1.0, math.cos(s.euler_rad[0]) * math.cos(s.euler_rad[1]))))
-        hover.update(cmd.thrust_norm, tilt, -s.acc_ned_m_s2[2], dt, airborne, cmd.saturated)
-        self._control_s += time.perf_counter() - c0
-        self._send(cmd.quat_wxyz, cmd.thrust_norm, cmd, t)
         self._pending_row = (t, ref, s, cmd, self._phase_kind(ref))
-        self._check_touchdown(t, s, ref, rel)
+        self._after_send = (t, s, ref, rel, cmd, dt)
 
     # --- pieces ---------------------------------------------------------------------
     def _phase_kind(self, ref: RefPoint) -> str:
@@ -420,6 +454,26 @@ class Agent:
     def _rel(self, s: State) -> tuple[float, float, float]:
         x0, y0, d0 = self.origin.pos_ned_m
         return s.pos_ned_m[0] - x0, s.pos_ned_m[1] - y0, d0 - s.pos_ned_m[2]
+
+    def _reference_ahead(self, t: float, s: State, rel) -> RefPoint:
+        """The reference at t, from the one evaluated ahead after the last send when t is
+        the pose time it was evaluated for (the usual case), else evaluated now. Exact either
+        way: the same function of the same t (and the same landing override)."""
+        ahead = self._ref_ahead
+        self._ref_ahead = None
+        if ahead is not None and ahead[0] == t and ahead[1] is self._land_override:
+            self.counts["refs_ahead"] += 1
+            return ahead[2]
+        return self._reference(t, s, rel)
+
+    def _prepare_next_reference(self) -> None:
+        """After the send: evaluate the reference for the pose due next (one period on in the
+        pose clock, computed exactly as the estimator computes its time from time_usec)."""
+        last = self.estimator.last_pose
+        if last is None or self.phase != "flying":
+            return
+        t_next = (last.time_usec + self._period_usec) * 1e-6
+        self._ref_ahead = (t_next, self._land_override, self._reference(t_next, None, None))
 
     def _reference(self, t: float, s: State, rel) -> RefPoint:
         tm = t - self.t_arm

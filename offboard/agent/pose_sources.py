@@ -10,16 +10,28 @@ and counters. Poses carry time_usec in the vehicle's clock and NED/FRD frames.
   ODOMETRY, or else LOCAL_POSITION_NED (its time stamp) with the latest ATTITUDE_QUATERNION.
 * a plug-in: ``--pose plugin:package.module:factory``; ``factory(**options)`` returns an
   object with ``receive(timeout_s)`` and ``close()`` (a real VICON/OptiTrack client).
+
+Optional attributes the agent reads: ``read_wall_s`` (``time.monotonic()`` when the last
+returned pose was read; the agent's compute time starts there), ``via_link`` (the vehicle
+``Link`` whose receive thread delivers the poses, which must then never be held by the
+agent's quiet window, sitl_bridge.quiet), ``forwards_to_vehicle``.
 """
 
 from __future__ import annotations
 
 import importlib
+import math
 import time
+from collections import deque
 from typing import Protocol, runtime_checkable
 
-from sitl_bridge.connection import Link, connect
+from pymavlink.dialects.v20 import common as mavlink
+
+from offboard.agent.fast_mavlink import decode_att_pos_mocap
+from sitl_bridge.connection import Link, LinkError
 from sitl_bridge.mocap import Pose, pose_from_att_pos_mocap, pose_from_odometry
+from sitl_bridge.transport import open_transport
+from sitl_bridge.urls import parse_url
 
 
 @runtime_checkable
@@ -30,9 +42,19 @@ class PoseSource(Protocol):
 
 
 class MocapLinkSource:
-    """ATT_POS_MOCAP from a MAVLink endpoint (default: the simulator's pose_url)."""
+    """ATT_POS_MOCAP from a MAVLink endpoint (default: the simulator's pose_url), read in the
+    calling thread: no receive thread and no queue, so a pose goes from the socket to the
+    control law without a thread hand-off, and nothing else parses while the period runs.
+
+    ``read_wall_s``: ``time.monotonic()`` when the datagram of the last returned pose was read
+    (the agent times its compute from there). Malformed packets and bad samples are counted
+    in ``bad``; other messages on the stream are ignored (``foreign``); a failing transport
+    (a closed TCP stream, a vanished serial device) reads as no pose (``error`` says why),
+    so the agent's pose-loss failsafe handles it.
+    """
 
     forwards_to_vehicle = True  # the vehicle's EKF needs these poses (lab set-up)
+    via_link = None  # not carried by the vehicle link
 
     def __init__(self, url: str, clock: str = "vehicle", vehicle_link: Link | None = None):
         if clock not in ("vehicle", "local"):
@@ -40,36 +62,95 @@ class MocapLinkSource:
         if clock == "local" and vehicle_link is None:
             raise ValueError("mocap clock 'local' needs the vehicle link's TIMESYNC")
         self.clock, self.vehicle_link = clock, vehicle_link
-        self.link = connect(url, wait_heartbeat_s=None, heartbeat_rate_hz=0.0, source_system=246)
-        self.sub = self.link.subscribe("ATT_POS_MOCAP", maxsize=64)
+        self.url = url
+        try:
+            ep = parse_url(url)
+            self.transport = open_transport(ep)
+        except OSError as exc:
+            raise LinkError(f"cannot open pose stream {url}: {exc}") from exc
+        self._datagrams = ep.kind in ("udpin", "udpout")  # whole frames per read: the fast decoder
+        self._mav = self._new_parser()
+        self._pending: deque[tuple[Pose, float]] = deque()
         self.bad = 0
+        self.foreign = 0
+        self.received = 0
+        self.error = ""
+        self.read_wall_s = math.nan
 
     def receive(self, timeout_s: float) -> Pose | None:
+        if self._pending:
+            return self._take()
         deadline = time.monotonic() + timeout_s
         while True:
-            m = self.sub.get(max(0.0, deadline - time.monotonic()))
-            if m is None:
-                return None
             try:
-                pose = pose_from_att_pos_mocap(m)
-            except ValueError:
+                data = self.transport.read(max(0.0, deadline - time.monotonic()))
+            except (OSError, ValueError) as exc:  # the stream is gone (closed: ValueError): no pose
+                self.error = f"{type(exc).__name__}: {exc}"
+                time.sleep(max(0.0, deadline - time.monotonic()))
+                return None
+            if data:
+                self._parse(data, time.monotonic())
+                if self._pending:
+                    return self._take()
+            if time.monotonic() >= deadline:
+                return None
+
+    @staticmethod
+    def _new_parser():
+        mav = mavlink.MAVLink(None, 246, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
+        mav.robust_parsing = True
+        return mav
+
+    def _take(self) -> Pose:
+        pose, self.read_wall_s = self._pending.popleft()
+        return pose
+
+    def _parse(self, data: bytes, read_wall_s: float) -> None:
+        fast = decode_att_pos_mocap(data) if self._datagrams else None
+        if fast is not None:
+            samples, foreign, bad = fast
+            self.foreign += foreign
+            self.bad += bad
+            for t_usec, q, pos in samples:
+                try:
+                    self._accept(Pose(t_usec, pos, q).normalised(), read_wall_s)
+                except ValueError:
+                    self.bad += 1
+            return
+        if self._datagrams:  # a datagram holds whole frames: a torn one must not eat the next
+            self._mav = self._new_parser()
+        try:
+            msgs = self._mav.parse_buffer(data) or []
+        except Exception:  # malformed bytes never stop the stream
+            self.bad += 1
+            return
+        if self._datagrams and self._mav.buf_len() > 0:
+            self.bad += 1  # a torn frame at the end of the datagram
+        for m in msgs:
+            t = m.get_type()
+            if t == "BAD_DATA":
                 self.bad += 1
                 continue
-            if self.clock == "local":
-                ts = self.vehicle_link.timesync
-                if not ts.valid:
-                    self.bad += 1
-                    continue
-                pose = Pose(ts.to_vehicle_usec(pose.time_usec * 1000), pose.pos_ned_m, pose.quat_wxyz)
-            return pose
+            if t != "ATT_POS_MOCAP":
+                self.foreign += 1
+                continue
+            try:
+                self._accept(pose_from_att_pos_mocap(m), read_wall_s)
+            except ValueError:
+                self.bad += 1
 
-    @property
-    def dropped(self) -> int:
-        return self.sub.dropped
+    def _accept(self, pose: Pose, read_wall_s: float) -> None:
+        if self.clock == "local":
+            ts = self.vehicle_link.timesync
+            if not ts.valid:
+                self.bad += 1
+                return
+            pose = Pose(ts.to_vehicle_usec(pose.time_usec * 1000), pose.pos_ned_m, pose.quat_wxyz)
+        self.received += 1
+        self._pending.append((pose, read_wall_s))
 
     def close(self) -> None:
-        self.sub.close()
-        self.link.close()
+        self.transport.close()
 
 
 class VehiclePoseSource:
@@ -79,6 +160,7 @@ class VehiclePoseSource:
 
     def __init__(self, link: Link, rate_hz: float = 100.0, request: bool = True):
         self.link = link
+        self.via_link = link  # poses arrive through the link's receive thread: never hold it
         self.sub = link.subscribe(("ODOMETRY", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"), maxsize=64)
         self.bad = 0
         self._att = None

@@ -52,6 +52,7 @@ from simulator.pose_stream import PoseStream, PoseStreamConfig  # noqa: E402
 from simulator.px4_params import ParamError, ParamStore, build_specs  # noqa: E402
 from simulator.px4_params import decode_value, encode_value  # noqa: E402
 from simulator.telemetry_guard import TxGuardCounters, pack_guarded  # noqa: E402
+from sitl_bridge.gc_pacer import GcPacer  # noqa: E402
 
 M = mavlink2
 CONTROL_DT_S = 0.004
@@ -219,6 +220,7 @@ class SimVehicle:
         self._boot_unix_usec = int(time.time() * 1e6)
         self._running = True
         self.step_wall_s = 0.0  # accumulated wall time spent computing steps
+        self.gc = GcPacer()
         self.steps = 0
         self.links: list[Link] = []
         self.pose: PoseStream | None = None
@@ -918,7 +920,9 @@ class SimVehicle:
                 "nonfinite_commands": self.nonfinite_commands,
                 "sent": {lk.name: lk.sent for lk in self.links},
                 "pose_sent": self.pose.sent if self.pose else 0,
-                "estimator": vars(self.estimator.stats), "firmware": vars(self.firmware.counters)}
+                "estimator": vars(self.estimator.stats), "firmware": vars(self.firmware.counters),
+                "gc_collections": list(self.gc.collections),
+                "gc_pause_max_ms": round(max(self.gc.pause_ms, default=0.0), 3)}
 
     def run(self, duration_s: float | None = None, on_ready=None, should_stop=None) -> None:
         """Run until stop(), duration_s of simulated time, or should_stop() (polled every ~0.25 s wall)."""
@@ -929,23 +933,25 @@ class SimVehicle:
         if on_ready is not None:
             on_ready(self)
         next_poll = time.monotonic() + 0.25
-        while self._running and (duration_s is None or self.clock.now_s < duration_s):
-            t0 = time.monotonic()
-            if should_stop is not None and t0 >= next_poll:
-                next_poll = t0 + 0.25
-                if should_stop():
-                    break
-            self.step()
-            t1 = time.monotonic()
-            self.step_wall_s += t1 - t0
-            self.clock.check_lag(t1)
-            report = self.clock.speed_report(t1)
-            if report is not None:
-                self._log(report.text())
-            self._io_until(self.clock.wall_deadline())
-            if self.pose is not None:
-                self.pose.deliver_due(self.clock.now_s)
-            self._flush_delayed(self.clock.now_s)
+        with self.gc:  # cyclic GC only right after the step's output is out (sitl_bridge.gc_pacer)
+            while self._running and (duration_s is None or self.clock.now_s < duration_s):
+                t0 = time.monotonic()
+                if should_stop is not None and t0 >= next_poll:
+                    next_poll = t0 + 0.25
+                    if should_stop():
+                        break
+                self.step()
+                t1 = time.monotonic()
+                self.step_wall_s += t1 - t0
+                self.clock.check_lag(t1)
+                report = self.clock.speed_report(t1)
+                if report is not None:
+                    self._log(report.text())
+                self._io_until(self.clock.wall_deadline())
+                if self.pose is not None:
+                    self.pose.deliver_due(self.clock.now_s)
+                self._flush_delayed(self.clock.now_s)
+                self.gc.collect_if_due()
 
 
 class _WindSource:

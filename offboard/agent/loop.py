@@ -33,6 +33,7 @@ from offboard.flightlog import FLUSH_INTERVAL_S, FlightLog
 from offboard.mission import Mission, RefPoint, Trajectory
 from sitl_bridge.connection import Link
 from sitl_bridge.mocap import ForwardConfig, PoseForwarder
+from sitl_bridge.gc_pacer import GcPacer
 from sitl_bridge.quiet import QuietWindow
 
 CHANNELS = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -68,6 +69,7 @@ class AgentConfig:
     seed: int = 0
     log_flush_interval_s: float = FLUSH_INTERVAL_S  # flight.csv reaches the OS at least this often (wall)
     quiet: bool = True  # hold background threads while a period runs (sitl_bridge.quiet)
+    gc_pacing: bool = True  # cyclic GC only right after a send (sitl_bridge.gc_pacer)
 
     @property
     def period_s(self) -> float:
@@ -133,6 +135,7 @@ class Agent:
         self._quiet_link = cfg.quiet and getattr(pose, "via_link", None) is not link
         if self._quiet_link:
             link.quiet = self.quiet
+        self.gc = GcPacer(cfg.gc_pacing)
         self.log = FlightLog(log_dir, self._columns(), cfg.log_flush_interval_s,
                              quiet=self.quiet if cfg.quiet else None)
         self._rec: dict[str, list] = {k: [] for k in ("t", "kind") + tuple("ref_" + c for c in CHANNELS) + CHANNELS}
@@ -155,6 +158,7 @@ class Agent:
         self._rate_est = cfg.clock_rate  # measured vehicle-clock rate (the simulator may lag)
         self._rate_ref: tuple[float, float] | None = None  # (wall, pose t) a second ago
         self._after_send: tuple | None = None  # _check_touchdown's arguments, run after the send
+        self._reset_cascade = False
         self._ref_ahead: tuple | None = None  # (t, landing override, RefPoint) for the next pose
         self._period_usec = int(round(cfg.period_s * 1e6))
 
@@ -168,6 +172,7 @@ class Agent:
         self.log.write_summary(self._summary())
         try:
             self._init_hover()
+            self.gc.start()
             while self.phase not in ("done", "aborted"):
                 self._iteration()
             self.status = "completed" if self.status == "running" else self.status
@@ -183,6 +188,7 @@ class Agent:
                     self._event("auto_land_failed", str(exc2))
             raise
         finally:
+            self.gc.stop()
             self.quiet.disable()
             if self._quiet_link and self.link.quiet is self.quiet:
                 self.link.quiet = None
@@ -238,13 +244,17 @@ class Agent:
             if self._pending_row is not None:
                 self._record(*self._pending_row)
                 self._pending_row = None
-                self.log_ms.append((time.monotonic() - sent) * 1e3)
+            self.gc.collect_if_due()
+            self.log_ms.append((time.monotonic() - sent) * 1e3)
 
     def _housekeeping(self, t: float) -> None:
         """After the setpoint has left: what does not shape this period's setpoint (the
         hover-thrust estimate, touchdown, vehicle messages, command results, link and mode
         watch). Its decisions act from the
         next period on (10 ms later), as in a PX4 module's own cycle."""
+        if self._reset_cascade:
+            self.cascade.reset()  # before the first flying period
+            self._reset_cascade = False
         if self._after_send is not None:
             t, s, ref, rel, cmd, dt = self._after_send
             self._after_send = None
@@ -367,7 +377,7 @@ class Agent:
                 self.origin = Origin(s.pos_ned_m, yaw_now)
                 self.t_arm = t
                 self._t_ctrl = t
-                self.cascade.reset()
+                self._reset_cascade = True  # after this period's send (the FQL draws take ms)
                 self._event("armed", f"origin NED {tuple(round(v, 3) for v in s.pos_ned_m)} m, "
                             f"yaw {math.degrees(yaw_now):.1f} deg")
                 self._goto("flying", t)
@@ -708,6 +718,13 @@ class Agent:
             out[f"{name}_max_ms"] = float(a.max())
         return out
 
+    def _gc_summary(self) -> dict:
+        """Collections the pacer ran after sends, per generation, and their durations (ms)."""
+        p = np.asarray(self.gc.pause_ms) if self.gc.pause_ms else np.zeros(1)
+        return {"paced": self.gc.enabled, "collections": list(self.gc.collections),
+                "pause_p50_ms": float(np.percentile(p, 50)), "pause_p99_ms": float(np.percentile(p, 99)),
+                "pause_max_ms": float(p.max())}
+
     def _summary(self) -> dict:
         nominal_ms = self.cfg.period_s / self.cfg.clock_rate * 1e3
         try:
@@ -725,6 +742,7 @@ class Agent:
             "hover_thrust_norm": {"initial": getattr(self, "hover_initial", None),
                                   "final": self.hover.value if self.hover else None},
             "timing": self.timing(nominal_ms),
+            "gc": self._gc_summary(),
             "flight_s": (self._t - self.t_arm) if math.isfinite(self.t_arm) else 0.0,
             "wall_s": time.monotonic() - self._wall0,
             "files": {"csv": str(self.log.csv_path), "events": str(self.log.events_path),

@@ -16,6 +16,10 @@ and two figures of the machine itself (``--skip-machine`` to leave them out):
              branch predictors; the loop pays this factor on every period
   io floor = an empty loop at 100 Hz: UDP datagram read -> one datagram sent, no control law
              (the part of "compute" that is the operating system's)
+  compiled = the smallest period a rewrite could have: the same read, our ATT_POS_MOCAP
+             decoder, ONE numba call doing the arithmetic of the law (9 biquads, Euler
+             angles, three 5-rule x 2-output fuzzy Q-learning updates, three SNI sections),
+             SET_ATTITUDE_TARGET packed, sent: the floor for "compute" on this machine
 Prints figures; never asserts (shared machines are noisy).
 
     python benchmarks/bench_agent.py --duration 60        (or: fqlsni bench agent --duration 10)
@@ -135,9 +139,9 @@ def paced_compute(n: int = 700, period_s: float = 0.01) -> dict[str, tuple[float
     return out
 
 
-def io_floor(n: int = 700, period_s: float = 0.01) -> tuple[float, float]:
-    """Read a 48-byte datagram (sent by another process every period), send an 80-byte one:
-    read -> sent (ms p50, p99), the loop's I/O without any control law."""
+def _timed_replies(handle, payload: bytes, n: int, period_s: float) -> tuple[float, float]:
+    """Another process sends ``payload`` every period over loopback UDP; each datagram read
+    is answered with ``handle(data)`` (bytes) sent back: read -> sent, ms (p50, p99)."""
     import socket
     import subprocess
     import sys
@@ -151,17 +155,17 @@ def io_floor(n: int = 700, period_s: float = 0.01) -> tuple[float, float]:
         "s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)\n"
         f"t = time.monotonic()\nfor _ in range({n}):\n"
         f"    t += {period_s}\n    time.sleep(max(0.0, t - time.monotonic()))\n"
-        f"    s.sendto(bytes(48), ('127.0.0.1', {rx.getsockname()[1]}))\n")])
+        f"    s.sendto({payload!r}, ('127.0.0.1', {rx.getsockname()[1]}))\n")])
     rx.settimeout(2.0)
     ts = []
     try:
         for _ in range(n):
             try:
-                rx.recv(2048)
+                data = rx.recv(2048)
             except TimeoutError:
                 break
             t0 = time.perf_counter()
-            rx.sendto(bytes(80), sink.getsockname())
+            rx.sendto(handle(data), sink.getsockname())
             ts.append(time.perf_counter() - t0)
             sink.recv(2048)  # the reply is drained after the measurement
     finally:
@@ -170,6 +174,92 @@ def io_floor(n: int = 700, period_s: float = 0.01) -> tuple[float, float]:
         sink.close()
     a = np.asarray(ts[50:] or [math.nan]) * 1e3
     return float(np.percentile(a, 50)), float(np.percentile(a, 99))
+
+
+def io_floor(n: int = 700, period_s: float = 0.01) -> tuple[float, float]:
+    """Read a 48-byte datagram, send an 80-byte one: the loop's I/O without any control law."""
+    reply = bytes(80)
+    return _timed_replies(lambda data: reply, bytes(48), n, period_s)
+
+
+def _compiled_kernel():
+    """A numba kernel with the arithmetic of one fql-sni period (not the law itself: its
+    cost, for the compiled-floor figure)."""
+    import numba
+
+    @numba.njit(cache=False)
+    def kernel(fs, q, u, kk, inp, out):
+        for c in range(9):  # the estimator's 2nd-order sections
+            x = inp[c % 7]
+            b = 16 + 2 * c
+            y = 0.2 * x + fs[b]
+            fs[b] = 0.3 * x - 0.5 * y + fs[b + 1]
+            fs[b + 1] = 0.1 * x - 0.2 * y
+            out[c] = y
+        w, x, y, z = inp[3], inp[4], inp[5], inp[6]
+        out[9] = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        out[10] = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+        out[11] = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        j0 = int(fs[0])
+        for ch in range(3):  # x, y, h: memberships, greedy/explore, update, SNI section
+            e = inp[ch]
+            phi = np.empty(5)
+            tot = 0.0
+            for i in range(5):
+                d = e - (i - 2.0)
+                phi[i] = math.exp(-2.77 * d * d)
+                tot += phi[i]
+            a = 0.0
+            for o in range(2):
+                for i in range(5):
+                    best = 1
+                    for j in range(3):
+                        if q[ch, o, i, j] > q[ch, o, i, best]:
+                            best = j
+                    if u[j0] < 0.01:
+                        best = kk[j0]
+                    j0 = (j0 + 1) % u.shape[0]
+                    q[ch, o, i, best] += 0.1 * phi[i] / tot * e
+                    a += phi[i] / tot * best
+            fs[1 + ch] = 0.9 * fs[1 + ch] + 0.05 * (e + fs[4 + ch])
+            fs[4 + ch] = e
+            out[12 + ch] = (2.0 + 1e-3 * a) * e - fs[1 + ch]
+        fs[0] = j0
+        return out[12] + out[13] + out[14]
+
+    return kernel
+
+
+def compiled_floor(n: int = 700, period_s: float = 0.01) -> tuple[float, float]:
+    """read -> decode -> one compiled call -> pack -> sent, at 100 Hz (ms p50, p99)."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from offboard.agent.fast_mavlink import AttitudeTargetPacker, decode_att_pos_mocap
+
+    kernel = _compiled_kernel()
+    rng = np.random.default_rng(0)
+    fs, q, out, inp = np.zeros(40), np.zeros((3, 2, 5, 3)), np.zeros(16), np.zeros(8)
+    u, kk = rng.random(4096), rng.integers(0, 3, 4096)
+    kernel(fs, q, u, kk, inp, out)  # compile before timing
+    mav = mavlink.MAVLink(None, 200, 1)
+    frame = mav.att_pos_mocap_encode(1_000_000, [1.0, 0.0, 0.0, 0.0], 0.1, 0.2, -1.0).pack(mav)
+
+    class _Seq:  # what the packer reads from a link's MAVLink object
+        seq, srcSystem, srcComponent = 0, 245, 191
+
+        class signing:
+            sign_outgoing = False
+
+    packer, seq = AttitudeTargetPacker(1, 1), _Seq()
+
+    def period(data: bytes) -> bytes:
+        (t_usec, quat, pos), = decode_att_pos_mocap(data)[0]
+        inp[0], inp[1], inp[2] = pos
+        inp[3], inp[4], inp[5], inp[6] = quat
+        v = kernel(fs, q, u, kk, inp, out)
+        return packer.set_attitude((1.0, 0.0, 0.0, 0.0), 0.45 + 1e-9 * v, t_usec // 1000).pack(seq)
+
+    return _timed_replies(period, frame, n, period_s)
 
 
 def main(argv=None) -> int:
@@ -217,6 +307,8 @@ def main(argv=None) -> int:
         print(f"  {'cold factor (paced/back to back)':30s} p50 {c50 / b50:5.2f}   p99 {c99 / b99:5.2f}")
         f50, f99 = io_floor()
         print(f"  io floor (read -> sent, no law) p50 {f50:.3f} ms  p99 {f99:.3f} ms")
+        k50, k99 = compiled_floor()
+        print(f"  compiled floor (decode, 1 numba call, pack, send) p50 {k50:.3f} ms  p99 {k99:.3f} ms")
     return 0
 
 

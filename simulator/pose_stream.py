@@ -23,6 +23,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from simulator.sensors import MocapConfig, MocapNoise  # noqa: E402
+from simulator.telemetry_guard import TxGuardCounters, pack_guarded  # noqa: E402
 
 MOCAP_SYSID = 200
 MOCAP_COMPID = 1
@@ -62,6 +63,7 @@ class PoseStream:
         self.dest = (cfg.host, cfg.port)
         self.sent = 0
         self.send_errors = 0
+        self.tx_guard = TxGuardCounters()
 
     def next_capture_s(self) -> float:
         """Simulated time of the next capture, rounded to the 1 ms physics grid."""
@@ -77,7 +79,9 @@ class PoseStream:
         p = m.pos_ned_m
         msg = self.mav.att_pos_mocap_encode(int(round(t_s * 1e6)), q, float(p[0]), float(p[1]),
                                             float(p[2]), _NAN_COV)
-        buf = msg.pack(self.mav)
+        buf = pack_guarded(msg, self.mav, self.tx_guard)  # a diverged plant: saturated, never a crash
+        if buf is None:
+            return
         self.mav.seq = (self.mav.seq + 1) % 256
         self.pending.append((self.noise.delivery_time_s(t_s), buf))
 

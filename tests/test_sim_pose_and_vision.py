@@ -205,3 +205,24 @@ def test_without_pose_or_own_position_there_is_no_local_position_and_arming_in_p
         ack = link.recv_match(type="COMMAND_ACK", blocking=True, timeout=3)
         assert ack is not None and ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED
         link.close()
+
+
+def test_pose_stream_saturates_a_diverged_position_instead_of_crashing():
+    import socket as _socket
+
+    from pymavlink.dialects.v20 import common as M
+
+    from simulator.pose_stream import PoseStream, PoseStreamConfig
+
+    rx = _socket.socket(_socket.AF_INET, _socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    stream = PoseStream(PoseStreamConfig(port=rx.getsockname()[1]))
+    try:
+        stream.capture(0.0, (1e39, 0.0, -1.0), (1.0, 0.0, 0.0, 0.0))  # beyond float32
+        assert stream.deliver_due(1.0) == 1
+        m = M.MAVLink(None, 1, 1).parse_buffer(rx.recv(2048))[0]
+        assert m.get_type() == "ATT_POS_MOCAP" and 3e38 < m.x < 3.5e38 and stream.tx_guard.saturated == 1
+    finally:
+        stream.close()
+        rx.close()

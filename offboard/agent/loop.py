@@ -110,10 +110,10 @@ class Agent:
         self.counts = dict(periods=0, poses=0, late_poses=0, predicted=0, rejected_poses=0,
                            overruns=0, hold_periods=0, limited=0, skipped_poses=0,
                            refs_ahead=0)
-        # per-period wall timing, ms: compute = pose returned by the source -> setpoint datagram
-        # sent (everything the period does before the send; logging excluded); control = the pure
-        # control law inside it (estimator + cascade + hover estimate); log = building and
-        # queueing the CSV row after the send; period = between successive period starts
+        # per-period wall timing, ms: compute = pose datagram read (the source's read_wall_s) ->
+        # setpoint datagram sent (everything the period does before the send); control = the
+        # pure control law inside it (estimator + cascade); log = everything after the send
+        # (pose forward excluded: housekeeping, the CSV row, GC); period = between pose reads
         self.compute_ms: list[float] = []
         self.control_ms: list[float] = []
         self.log_ms: list[float] = []
@@ -250,8 +250,8 @@ class Agent:
     def _housekeeping(self, t: float) -> None:
         """After the setpoint has left: what does not shape this period's setpoint (the
         hover-thrust estimate, touchdown, vehicle messages, command results, link and mode
-        watch). Its decisions act from the
-        next period on (10 ms later), as in a PX4 module's own cycle."""
+        watch, the next reference). Its decisions act from the next period on (10 ms later),
+        as in a PX4 module's own cycle."""
         if self._reset_cascade:
             self.cascade.reset()  # before the first flying period
             self._reset_cascade = False

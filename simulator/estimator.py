@@ -75,6 +75,10 @@ class EstimatorStats:
     ignored_disabled: int = 0
 
 
+OWN_POS_ERR_STD_M = 0.01  # own-position (GPS-like) error: standard deviation
+OWN_POS_ERR_TAU_S = 2.0  # and correlation time
+
+
 class Estimator:
     """Attitude from sensing; position from fused vision or the own-position option."""
 
@@ -90,6 +94,7 @@ class Estimator:
         self.baro_noise = baro_noise_m
         self.pos = [0.0, 0.0, 0.0]
         self.vel = [0.0, 0.0, 0.0]
+        self._pos_err = [0.0, 0.0, 0.0]  # own-position error (Gauss-Markov), m
         self.last_xy_fuse_s = -math.inf
         self.last_z_fuse_s = -math.inf
         self.history: deque = deque(maxlen=200)  # [t_s, pos] of past estimates (0.8 s)
@@ -185,7 +190,12 @@ class Estimator:
         acc = [acc_true[j] + n[6 + j] * self.acc_noise for j in range(3)]
         attitude_valid = t_s >= ATTITUDE_INIT_S
         if self.own_position:
-            self.pos = [float(pos_true[j]) + n[9 + j] * 0.01 for j in range(3)]
+            # an EKF's position error wanders slowly (first-order Gauss-Markov, 1 cm, 2 s);
+            # white noise per step would make every differentiated velocity ~1 m/s noisy
+            a = math.exp(-dt_s / OWN_POS_ERR_TAU_S) if dt_s > 0 else 1.0
+            k = OWN_POS_ERR_STD_M * math.sqrt(max(0.0, 1.0 - a * a))
+            self._pos_err = [a * self._pos_err[j] + k * n[9 + j] for j in range(3)]
+            self.pos = [float(pos_true[j]) + self._pos_err[j] for j in range(3)]
             self.vel = [float(vel_true[j]) + n[6 + j] * 0.01 for j in range(3)]
             xy_valid = z_valid = attitude_valid
         else:

@@ -169,3 +169,17 @@ def test_hover_thrust_adapts_to_a_heavier_vehicle(tmp_path):
     h = s["hover_thrust_norm"]
     assert h["final"] == pytest.approx(1.15 * h["initial"], rel=0.04)
     assert s["metrics"]["z"]["so"] < 0.03
+
+
+@pytest.mark.timeout(90)
+def test_vehicle_estimate_as_pose_source_flies_at_the_pose_rate(tmp_path):
+    """`--pose vehicle` (PX4 SITL's case: no mocap): the vehicle's ODOMETRY is requested at
+    100 Hz, so periods are not flown on predictions (it used to come at its 30 Hz default)."""
+    rc = main(["fly", "hover", "--pose", "vehicle", "--speed", SPEED, "--no-live", "--no-plots",
+               "--log", str(tmp_path)])
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert rc == 0 and s["status"] == "completed", s["events"][-5:]
+    c = s["counts"]
+    assert c["late_poses"] < 0.05 * c["periods"], c
+    assert c["forwarded_poses"] == 0  # the vehicle's own estimate is not sent back to it
+    assert s["metrics"]["z"]["rmse"] < 0.03 and s["metrics"]["x"]["rmse"] < 0.03, s["metrics"]

@@ -166,8 +166,8 @@ class VehiclePoseSource:
         self._att = None
         self._odometry = False
         self._last_usec = -1
-        if request:
-            for msg in ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"):
+        if request:  # ODOMETRY too: once seen it is the one used, so it must come at the rate
+            for msg in ("ODOMETRY", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"):
                 try:
                     link.set_message_interval(msg, rate_hz, timeout_s=0.5, retries=2)
                 except RuntimeError:

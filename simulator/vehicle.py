@@ -947,11 +947,11 @@ class SimVehicle:
                 report = self.clock.speed_report(t1)
                 if report is not None:
                     self._log(report.text())
+                self.gc.collect_if_due()  # in the step's slack, before waiting for its wall time
                 self._io_until(self.clock.wall_deadline())
                 if self.pose is not None:
                     self.pose.deliver_due(self.clock.now_s)
                 self._flush_delayed(self.clock.now_s)
-                self.gc.collect_if_due()
 
 
 class _WindSource:

@@ -38,6 +38,27 @@ ATTITUDE_MASK = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
 RATES_MASK = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE  # body rates + thrust
 
 
+_TIMESYNC_ID = mavlink.MAVLINK_MSG_ID_TIMESYNC
+
+
+def _carries_timesync(data: bytes) -> bool:
+    """Whether a datagram holds a TIMESYNC frame, from the MAVLink 1/2 headers alone."""
+    i, n = 0, len(data)
+    while i + 8 <= n:
+        stx = data[i]
+        if stx == mavlink.PROTOCOL_MARKER_V2 and i + 12 <= n:
+            if (data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)) == _TIMESYNC_ID:
+                return True
+            i += 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+        elif stx == mavlink.PROTOCOL_MARKER_V1:
+            if data[i + 5] == _TIMESYNC_ID:
+                return True
+            i += 8 + data[i + 1]
+        else:
+            return False
+    return False
+
+
 class LinkError(RuntimeError):
     """The link could not be opened or the vehicle did not show up."""
 
@@ -291,8 +312,8 @@ class Link(CommandsMixin):
                     continue
                 self._rx_ns = time.monotonic_ns()
                 quiet = self.quiet
-                if quiet is not None:
-                    quiet.hold()
+                if quiet is not None and not _carries_timesync(data):
+                    quiet.hold()  # a TIMESYNC request is answered at once: its RTT stays true
                 try:
                     msgs = self._rx.parse_buffer(data) or []
                 except Exception:  # malformed bytes never kill the link

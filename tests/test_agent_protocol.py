@@ -75,8 +75,9 @@ class PX4Peer:
                                         self.custom_mode, mavlink.MAV_STATE_ACTIVE)
                 next_hb = t + 0.1
             if t >= next_pose:
-                if self.pose_on:
-                    msg = self.mocap.att_pos_mocap_encode(int(1e6 + t * 1e6), [1, 0, 0, 0], 0.0, 0.0, 0.0)
+                if self.pose_on:  # stamped on the 10 ms capture grid, as a mocap system does
+                    usec = 1_000_000 + 10_000 * int(round(next_pose * 100))
+                    msg = self.mocap.att_pos_mocap_encode(usec, [1, 0, 0, 0], 0.0, 0.0, 0.0)
                     self.sock.sendto(msg.pack(self.mocap), self.pose_dest)
                 next_pose += 0.01
             if self.custom_mode == OFFBOARD and self.armed and t - self.last_sp > 0.5:
@@ -319,7 +320,7 @@ def test_reference_prepared_ahead_equals_the_reference_at_the_pose_time(rig):
     th, out = run_agent(agent)
     th.join(20)
     assert out["summary"]["status"] == "completed"
-    # this peer stamps poses with its wall clock (not 10 ms apart exactly): the prepared
-    # reference is then recomputed, never reused for another time; the hit rate on the
-    # simulator's exact pose clock is asserted in test_fly_e2e
+    # the peer stamps poses on an exact 10 ms grid: most periods reuse the prepared
+    # reference, and every one of them equals the reference evaluated on the spot
     assert len(seen) > 100 and all(seen)
+    assert agent.counts["refs_ahead"] > 0.5 * len(seen)

@@ -60,10 +60,10 @@ def test_fast_mocap_decoder_counts_bad_crc_and_skips_foreign_and_defers_the_rest
 
 
 def test_mocap_source_reads_in_the_calling_thread_with_read_times_and_counts():
-    threads_before = threading.active_count()
+    threads_before = set(threading.enumerate())
     port = free_udp_port()
     src = MocapLinkSource(f"udpin://127.0.0.1:{port}")
-    assert threading.active_count() == threads_before  # no receive thread of its own
+    assert not set(threading.enumerate()) - threads_before  # no receive thread of its own
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         frames = _mocap_frames(5)
@@ -169,3 +169,79 @@ def test_flight_log_writer_formats_rows_outside_the_window(tmp_path):
         time.sleep(0.01)
     log.close()
     assert log.counters.rows_written == 1 and (tmp_path / "flight.csv").read_text().splitlines()[1] == "1,2"
+
+
+def test_mocap_source_reads_past_a_non_pose_datagram_to_the_waiting_pose():
+    port = free_udp_port()
+    src = MocapLinkSource(f"udpin://127.0.0.1:{port}")
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sink = Sink()
+        M.MAVLink(sink, 200, 1).send(M.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+        tx.sendto(sink.out[0], ("127.0.0.1", port))  # a bridge's HEARTBEAT first
+        tx.sendto(_mocap_frames(1)[0], ("127.0.0.1", port))
+        time.sleep(0.05)  # both are waiting in the socket
+        pose = src.receive(0.0)  # the agent's backlog drain: must not stop at the HEARTBEAT
+        assert pose is not None and pose.time_usec == 1_000_000 and src.foreign == 1
+    finally:
+        tx.close()
+        src.close()
+
+
+def test_timesync_request_is_answered_inside_a_window_with_its_arrival_time():
+    from sitl_bridge.connection import _carries_timesync
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    link = connect(f"udpout://127.0.0.1:{rx.getsockname()[1]}", wait_heartbeat_s=None, heartbeat_rate_hz=0.0)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        link.quiet = q = QuietWindow(lead_s=1.0, max_late_s=1.0)
+        q.release(time.monotonic() + 0.5)  # a window open for the next ~1.5 s
+        sink = Sink()
+        vehicle = M.MAVLink(sink, 1, 1)
+        vehicle.send(M.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3))
+        vehicle.send(M.MAVLink_timesync_message(0, 123456789))  # the vehicle asks for our clock
+        assert _carries_timesync(b"".join(sink.out)) and not _carries_timesync(sink.out[0])
+        t0 = time.monotonic()
+        tx.sendto(b"".join(sink.out), ("127.0.0.1", link._transport.local_port))
+        parser = M.MAVLink(None, 2, 2)
+        while True:
+            reply = [m for m in parser.parse_buffer(rx.recv(2048)) or [] if m.get_type() == "TIMESYNC"]
+            if reply:
+                break
+        assert time.monotonic() - t0 < 0.5  # not held until the window ends
+        assert reply[0].ts1 == 123456789 and abs(reply[0].tc1 * 1e-9 - t0) < 0.2
+    finally:
+        q.disable()
+        tx.close()
+        link.close()
+        rx.close()
+
+
+def test_vehicle_source_keeps_the_pair_when_odometry_is_in_a_frame_it_cannot_use():
+    from offboard.agent.pose_sources import VehiclePoseSource
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    link = connect(f"udpout://127.0.0.1:{rx.getsockname()[1]}", wait_heartbeat_s=None, heartbeat_rate_hz=0.0)
+    src = VehiclePoseSource(link, request=False)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sink = Sink()
+        v = M.MAVLink(sink, 1, 1)
+        nan21 = [float("nan")] + [0.0] * 20
+        v.send(M.MAVLink_odometry_message(5_000_000, M.MAV_FRAME_BODY_FRD, M.MAV_FRAME_BODY_FRD, 1, 2, -3,
+                                          [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, nan21, nan21, 0, 1, 100))
+        v.send(M.MAVLink_attitude_quaternion_message(5000, 1, 0, 0, 0, 0, 0, 0))
+        v.send(M.MAVLink_local_position_ned_message(5010, 0.5, 0.25, -1.0, 0, 0, 0))
+        for frame in sink.out:
+            tx.sendto(frame, ("127.0.0.1", link._transport.local_port))
+        pose = src.receive(2.0)
+        assert pose is not None and pose.pos_ned_m == (0.5, 0.25, -1.0) and src.bad == 1
+    finally:
+        tx.close()
+        src.close()
+        link.close()
+        rx.close()

@@ -49,8 +49,10 @@ def test_mission_flies_end_to_end(tmp_path, mission, controller, capsys):
         assert f"ref_{c}" in header and c in header
     assert s["counts"]["rows"] > 500
     assert s["counts"]["late_poses"] < 0.3 * s["counts"]["periods"]
-    # the reference evaluated after the last send is the one used (exact pose clock)
-    assert s["counts"]["refs_ahead"] > 0.7 * s["counts"]["rows"]
+    # the reference evaluated after the last send is the one used (exact pose clock); a late
+    # or skipped pose makes up to two misses (its own period and the next)
+    c = s["counts"]
+    assert c["refs_ahead"] + 2 * (c["late_poses"] + c["skipped_poses"]) > 0.7 * c["rows"]
     assert "RMSE" in out and "wrote" in out
 
 

@@ -14,7 +14,7 @@ class _Node:
 
 
 def test_pacer_disables_automatic_collection_and_collects_when_due():
-    assert gc.isenabled()
+    enabled = gc.isenabled()
     with GcPacer() as pacer:
         assert not gc.isenabled()
         t0 = gc.get_threshold()[0]
@@ -29,10 +29,11 @@ def test_pacer_disables_automatic_collection_and_collects_when_due():
             _ = [_Node() for _ in range(t0 + 10)]
             gens.append(pacer.collect_if_due())
         assert gens.count(0) + 1 == gc.get_threshold()[1] and gens[-1] == 1
-    assert gc.isenabled() and gc.get_freeze_count() == 0
+    assert gc.isenabled() == enabled and gc.get_freeze_count() == 0  # restored as it was
 
 
 def test_nested_pacers_restore_the_collector_only_at_the_last_stop():
+    gc.enable()
     a, b = GcPacer(), GcPacer()
     a.start()
     frozen = gc.get_freeze_count()
@@ -45,6 +46,7 @@ def test_nested_pacers_restore_the_collector_only_at_the_last_stop():
 
 
 def test_disabled_pacer_changes_nothing():
+    gc.enable()
     p = GcPacer(enabled=False)
     p.start()
     assert gc.isenabled() and p.collect_if_due() is None

@@ -244,7 +244,8 @@ class Agent:
             if self._pending_row is not None:
                 self._record(*self._pending_row)
                 self._pending_row = None
-            self.gc.collect_if_due()
+        self.gc.collect_if_due()  # every iteration (also without a pose): after any send
+        if ran:
             self.log_ms.append((time.monotonic() - sent) * 1e3)
 
     def _housekeeping(self, t: float) -> None:

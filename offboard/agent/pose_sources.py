@@ -41,6 +41,9 @@ class PoseSource(Protocol):
     def close(self) -> None: ...
 
 
+MAX_EXTRA_READS = 32  # non-pose datagrams read past a receive's deadline at most
+
+
 class MocapLinkSource:
     """ATT_POS_MOCAP from a MAVLink endpoint (default: the simulator's pose_url), read in the
     calling thread: no receive thread and no queue, so a pose goes from the socket to the
@@ -81,6 +84,7 @@ class MocapLinkSource:
         if self._pending:
             return self._take()
         deadline = time.monotonic() + timeout_s
+        extra = 0  # datagrams read past the deadline (a backlog of other messages)
         while True:
             try:
                 data = self.transport.read(max(0.0, deadline - time.monotonic()))
@@ -92,6 +96,10 @@ class MocapLinkSource:
                 self._parse(data, time.monotonic())
                 if self._pending:
                     return self._take()
+                # a datagram without a pose: keep reading what is waiting (bounded, so a flood
+                # of foreign messages cannot hold the loop past its deadline for long)
+                if time.monotonic() < deadline or (extra := extra + 1) <= MAX_EXTRA_READS:
+                    continue
             if time.monotonic() >= deadline:
                 return None
 
@@ -182,8 +190,8 @@ class VehiclePoseSource:
             t = m.get_type()
             try:
                 if t == "ODOMETRY":
-                    self._odometry = True  # the complete message wins over the pair below
                     pose = pose_from_odometry(m)
+                    self._odometry = True  # a valid complete message wins over the pair below
                 elif self._odometry:
                     continue
                 elif t == "ATTITUDE_QUATERNION":

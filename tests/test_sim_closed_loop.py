@@ -9,43 +9,11 @@ import math
 
 import pytest
 
-from simulator.__main__ import vehicle_config
+from sim_rig import hover_in_offboard, steps, vehicle  # tests/sim_rig.py
 from simulator.attitude_control import q_from_euler, q_to_euler
-from simulator.firmware import LOITER, OFFBOARD, AttitudeSetpoint
-from simulator.launch import FaultConfig, SimConfig, free_udp_port
-from simulator.plant import PlantState
-from simulator.vehicle import CONTROL_DT_S, SimVehicle
-
-
-def vehicle(**kw) -> SimVehicle:
-    faults = kw.pop("faults", FaultConfig())
-    cfg = SimConfig(speed=1000.0, offboard_port=free_udp_port(), vehicle_port=0, gcs_port=0, pose_port=0,
-                    own_position=True, faults=faults, **kw)
-    return SimVehicle(vehicle_config(cfg))
-
-
-def steps(v: SimVehicle, seconds: float, each=None) -> None:
-    for _ in range(int(round(seconds / CONTROL_DT_S))):
-        if each is not None:
-            each(v)
-        v.step()
-
-
-def hover_in_offboard(v: SimVehicle, q=(1.0, 0.0, 0.0, 0.0), thrust=None):
-    """After the estimator is up, put the true vehicle at 3 m, arm in OFFBOARD, stream (q, thrust)."""
-    thrust = v.params["MPC_THR_HOVER"] if thrust is None else thrust
-    box = {"q": q, "thrust": thrust}
-
-    def feed(vv):
-        vv.firmware.on_attitude_setpoint(AttitudeSetpoint(vv.clock.now_s, box["q"], (0.0, 0.0, 0.0),
-                                                          box["thrust"]))
-    steps(v, 1.2, feed)  # estimator up (attitude valid after 1 s), on the ground
-    v.quad.reset(PlantState.hovering(v.true_params, altitude_m=3.0))
-    v.step()
-    e = v.estimator.est
-    assert v.firmware.set_mode(v.clock.now_s, e, OFFBOARD) == 0
-    assert v.firmware.arm(v.clock.now_s, e, True, forced=True) == 0
-    return box, feed
+from simulator.firmware import LOITER, AttitudeSetpoint
+from simulator.launch import FaultConfig
+from simulator.vehicle import SimVehicle
 
 
 def roll_step_time(v: SimVehicle, target_deg: float = 10.0) -> float:

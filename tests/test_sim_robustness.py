@@ -20,40 +20,11 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
-from simulator.__main__ import vehicle_config  # noqa: E402
+from sim_rig import hover_in_offboard, steps, vehicle  # noqa: E402  (tests/sim_rig.py)
 from simulator.clock import SimClock  # noqa: E402
-from simulator.launch import SimConfig, free_udp_port  # noqa: E402
+from simulator.launch import free_udp_port  # noqa: E402
 from simulator.telemetry_guard import TxGuardCounters, pack_guarded, saturate_int  # noqa: E402
-from simulator.vehicle import CONTROL_DT_S, SimVehicle  # noqa: E402
-from simulator.firmware import OFFBOARD, AttitudeSetpoint  # noqa: E402
-from simulator.plant import PlantState  # noqa: E402
-
-
-def vehicle(speed: float = 1000.0, offboard_port: int | None = None) -> SimVehicle:
-    cfg = SimConfig(speed=speed, offboard_port=offboard_port or free_udp_port(), vehicle_port=0, gcs_port=0,
-                    pose_port=0, own_position=True)
-    return SimVehicle(vehicle_config(cfg))
-
-
-def steps(v: SimVehicle, seconds: float, each=None) -> None:
-    for _ in range(int(round(seconds / CONTROL_DT_S))):
-        if each is not None:
-            each(v)
-        v.step()
-
-
-def hover_in_offboard(v: SimVehicle) -> None:
-    """Estimator up, the true vehicle hovering at 3 m, armed in OFFBOARD on a level hover setpoint."""
-    def feed(vv):
-        vv.firmware.on_attitude_setpoint(AttitudeSetpoint(vv.clock.now_s, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-                                                          vv.params["MPC_THR_HOVER"]))
-    steps(v, 1.2, feed)
-    v.quad.reset(PlantState.hovering(v.true_params, altitude_m=3.0))
-    v.step()
-    e = v.estimator.est
-    assert v.firmware.set_mode(v.clock.now_s, e, OFFBOARD) == 0
-    assert v.firmware.arm(v.clock.now_s, e, True, forced=True) == 0
-    feed(v)
+from simulator.vehicle import CONTROL_DT_S  # noqa: E402
 
 
 # ---------------------------------------------------------------- telemetry encoding
@@ -102,7 +73,8 @@ def test_a_diverged_estimate_is_sent_saturated_and_the_vehicle_keeps_running():
                                        ((1.0, math.inf, 0.0, 0.0), 0.5)])
 def test_nan_or_inf_set_attitude_target_is_rejected_and_never_reaches_the_plant(q, thrust):
     v = vehicle()
-    hover_in_offboard(v)
+    _, feed = hover_in_offboard(v)
+    feed(v)
     good = v.firmware._att_sp
     client = M.MAVLink(None, 245, 191)
     bad = client.set_attitude_target_encode(0, 1, 1, 0, list(q), 0.0, 0.0, 0.0, thrust).pack(client)

@@ -7,7 +7,8 @@ import importlib
 import sys
 
 # Order shown in --help. Each name is a module offboard.commands.<name>.
-COMMANDS = ("fly", "missions", "sim", "check", "compare", "tune", "wind", "bench")
+COMMANDS = ("fly", "missions", "sim", "check", "keygen", "provision", "compare", "tune", "wind",
+            "bench")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -57,6 +57,10 @@ class LogCounters:
     rows_dropped: int = 0  # rows refused because the writer queue was full (or the log closed)
     flushes: int = 0
     writer_error: str = ""
+    flush_failures: int = 0  # flushes that failed (disk full): the rows buffered then are lost
+    events_dropped: int = 0  # events.jsonl lines that could not be written
+    summary_failures: int = 0  # summary.json rewrites that failed
+    error: str = ""  # the first write error of any file
 
 
 class CsvWriterThread:
@@ -103,6 +107,7 @@ class CsvWriterThread:
                 except (OSError, ValueError) as exc:  # disk full, closed file: count, keep draining
                     c.rows_dropped += 1
                     c.writer_error = str(exc)
+                    c.error = c.error or f"flight.csv: {exc}"
             now = time.monotonic()
             if dirty and now - last_flush >= self.flush_interval_s:
                 self._flush()
@@ -116,6 +121,8 @@ class CsvWriterThread:
             self.counters.flushes += 1
         except (OSError, ValueError) as exc:
             self.counters.writer_error = str(exc)
+            self.counters.flush_failures += 1
+            self.counters.error = self.counters.error or f"flight.csv: {exc}"
 
     def close(self) -> None:
         """Write everything still queued, flush, close the file."""
@@ -166,14 +173,30 @@ class FlightLog:
         ev.update(_clean(extra))
         self.events.append(ev)
         if not self.closed:
-            self._events_file.write(json.dumps(ev) + "\n")
-            self._events_file.flush()
+            try:
+                self._events_file.write(json.dumps(ev) + "\n")
+                self._events_file.flush()
+            except (OSError, ValueError) as exc:  # disk full: the event stays in memory and summary
+                self.counters.events_dropped += 1
+                self.counters.error = self.counters.error or f"events.jsonl: {exc}"
         return ev
 
-    def write_summary(self, summary: dict) -> None:
+    def write_summary(self, summary: dict) -> bool:
+        """Replace summary.json atomically (write a temporary file, then rename); False if the
+        disk refused (counted; the previous summary.json stays whole)."""
         tmp = self.summary_path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(_clean(summary), indent=2) + "\n")
-        os.replace(tmp, self.summary_path)
+        try:
+            tmp.write_text(json.dumps(_clean(summary), indent=2) + "\n")
+            os.replace(tmp, self.summary_path)
+            return True
+        except OSError as exc:
+            self.counters.summary_failures += 1
+            self.counters.error = self.counters.error or f"summary.json: {exc}"
+            try:
+                tmp.unlink()
+            except OSError:
+                pass
+            return False
 
     def flush(self) -> None:
         """Events are flushed at once; CSV rows within flush_interval_s by the writer."""

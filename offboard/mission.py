@@ -132,6 +132,22 @@ class Limits:
 
 
 @dataclass(frozen=True)
+class Authority:
+    """Control-authority monitors of the agent (offboard.agent.monitors); a duration of 0
+    disables that monitor. Times are vehicle seconds, continuous."""
+
+    thrust_sat_s: float = 2.0  # thrust command at a limit this long
+    tilt_sat_s: float = 2.0  # tilt command at limits.tilt_max_deg this long
+    att_err_deg: float = 15.0  # measured tilt away from the sent attitude target by more than
+    att_err_s: float = 1.0  # ... this long
+    ground_h_m: float = 0.05  # height below this while the reference is >= 3x higher ...
+    ground_s: float = 1.5  # ... this long, outside take-off and landing = ground contact
+    track_err_m: float = 1.0  # 3-D position error above this ...
+    track_err_s: float = 3.0  # ... this long
+    hold_s: float = 1.0  # reaction: hold the position this long, then land where it is
+
+
+@dataclass(frozen=True)
 class Mission:
     name: str
     description: str
@@ -141,6 +157,7 @@ class Mission:
     setpoint: str = "attitude"
     source: str = ""
     vehicle: str = "paper"  # nominal model: simulator/vehicles/<name>.toml or a path
+    authority: Authority = Authority()
 
     @property
     def duration_s(self) -> float:
@@ -154,7 +171,7 @@ class Mission:
                 p = Phase(p.kind, p.duration_s * factor, p.refs, p.height_m, p.speed_m_s, p.name)
             phases.append(p)
         return Mission(self.name, self.description, tuple(phases), self.limits, self.controller,
-                       self.setpoint, self.source, self.vehicle)
+                       self.setpoint, self.source, self.vehicle, self.authority)
 
 
 @dataclass(frozen=True)
@@ -295,7 +312,10 @@ class _Ctx:
         v = table[key]
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise self.err(full, f"must be a number, got {v!r}")
-        v = float(v)
+        try:
+            v = float(v)
+        except OverflowError:  # an integer beyond the float range (TOML integers are unbounded here)
+            raise self.err(full, f"must be finite, got an integer of {v.bit_length()} bits") from None
         if not math.isfinite(v):
             raise self.err(full, f"must be finite, got {v}")
         if positive and v <= 0:
@@ -328,7 +348,7 @@ def _parse_ref(ctx: _Ctx, ch: str, t: dict, where: str) -> Reference:
     if not isinstance(t, dict):
         raise ctx.err(where, "must be a table like { type = \"constant\", value_m = 1.0 }")
     kind = t.get("type")
-    if kind not in _REF_KEYS:
+    if not isinstance(kind, str) or kind not in _REF_KEYS:
         raise ctx.err(f"{where}.type", f"must be one of {', '.join(_REF_KEYS)}, got {kind!r}")
     unit = "_deg" if ch in ANGLE_CHANNELS else "_m"
     scale = math.pi / 180 if ch in ANGLE_CHANNELS else 1.0
@@ -388,10 +408,24 @@ def _figure8(ctx: _Ctx, t: dict, where: str) -> dict[str, Reference]:
             "y": Reference("sine", amplitude=b / 2, period_s=period / 2, until_s=end)}
 
 
+def _parse_authority(ctx: _Ctx, at) -> Authority:
+    if not isinstance(at, dict):
+        raise ctx.err("authority", "must be a table")
+    d = Authority()
+    names = {f: getattr(d, f) for f in d.__dataclass_fields__}
+    ctx.known(at, set(names), "authority")
+    bounds = {"att_err_deg": (1.0, 90.0), "ground_h_m": (0.0, 1.0), "track_err_m": (0.05, 20.0)}
+    vals = {}
+    for k, default in names.items():
+        lo, hi = bounds.get(k, (0.0, 60.0))
+        vals[k] = ctx.number(at, k, "authority", default, lo, hi)
+    return Authority(**vals)
+
+
 def parse_mission(data: dict, source: str = "<mission>") -> Mission:
     """Validate a parsed TOML document and build the Mission."""
     ctx = _Ctx(source)
-    ctx.known(data, {"mission", "limits", "phase"}, "")
+    ctx.known(data, {"mission", "limits", "authority", "phase"}, "")
     m = data.get("mission")
     if not isinstance(m, dict):
         raise ctx.err("mission", "missing [mission] table")
@@ -426,6 +460,7 @@ def parse_mission(data: dict, source: str = "<mission>") -> Mission:
                                                     math.degrees(d.keeper_tilt_max_rad), 0.0, 10.0)))
     if limits.thrust_min_norm >= limits.thrust_max_norm:
         raise ctx.err("limits.thrust_min_norm", "must be below limits.thrust_max_norm")
+    authority = _parse_authority(ctx, data.get("authority", {}))
     phases_t = data.get("phase")
     if not isinstance(phases_t, list) or not phases_t:
         raise ctx.err("phase", "missing: a mission needs at least one [[phase]]")
@@ -485,7 +520,7 @@ def parse_mission(data: dict, source: str = "<mission>") -> Mission:
     if phases[-1].kind != "land":
         raise ctx.err(f"phase[{len(phases) - 1}].kind", "the last phase must be a land")
     mission = Mission(name, str(m.get("description", "")), tuple(phases), limits, controller,
-                      setpoint, source, vehicle)
+                      setpoint, source, vehicle, authority)
     _check_fence(ctx, mission)
     return mission
 
@@ -514,13 +549,19 @@ def load_mission(path: str | Path) -> Mission:
     """Load and validate a mission file; MissionError names file, key and problem."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_bytes().decode("utf-8")  # TOML is UTF-8
     except OSError as exc:
         raise MissionError(f"{path}: cannot read mission file: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise MissionError(f"{path}: not valid TOML: not UTF-8 text (byte {exc.start}: {exc.reason})") from exc
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise MissionError(f"{path}: not valid TOML: {exc}") from exc
+    except ValueError as exc:  # tomllib lets int()'s digit limit through (an integer > 4300 digits)
+        raise MissionError(f"{path}: not valid TOML: {exc}") from exc
+    except RecursionError as exc:  # arrays / inline tables nested thousands deep
+        raise MissionError(f"{path}: not valid TOML: nested too deeply") from exc
     return parse_mission(data, str(path))
 
 

@@ -106,13 +106,29 @@ def _number(table: dict, key: str, where: str, default=None, positive=False, non
             raise ValueError(f"{where}: missing key '{key}'")
         return default
     v = table[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ValueError(f"{where}: '{key}' must be a finite number, got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not _finite(v):
+        raise ValueError(f"{where}: '{key}' must be a finite number, got {_short(v)}")
     if positive and v <= 0:
         raise ValueError(f"{where}: '{key}' must be > 0, got {v!r}")
     if nonneg and v < 0:
         raise ValueError(f"{where}: '{key}' must be >= 0, got {v!r}")
     return float(v)
+
+
+def _finite(v: int | float) -> bool:
+    """math.isfinite that also takes integers beyond the float range (TOML's are unbounded)."""
+    try:
+        return math.isfinite(v)
+    except OverflowError:
+        return False
+
+
+def _short(v) -> str:
+    r = repr(v) if not isinstance(v, int) or v.bit_length() < 200 else f"an integer of {v.bit_length()} bits"
+    return r if len(r) <= 80 else r[:77] + "..."
+
+
+MAX_CYCLES = 1_000_000  # more periods than any duration_s needs; keeps cycles * period_s a float
 
 
 def _vec3(table: dict, key: str, where: str, default) -> tuple[float, float, float]:
@@ -123,8 +139,8 @@ def _vec3(table: dict, key: str, where: str, default) -> tuple[float, float, flo
         raise ValueError(f"{where}: '{key}' must be a list of 3 numbers, got {v!r}")
     out = []
     for x in v:
-        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-            raise ValueError(f"{where}: '{key}' must hold finite numbers, got {v!r}")
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not _finite(x):
+            raise ValueError(f"{where}: '{key}' must hold finite numbers, got {_short(v)}")
         out.append(float(x))
     return tuple(out)
 
@@ -136,8 +152,8 @@ def _reference(t: dict, where: str) -> Reference:
     if kind not in KINDS:
         raise ValueError(f"{where}: 'kind' must be one of {', '.join(KINDS)}, got {kind!r}")
     cycles = t.get("cycles", 0)
-    if isinstance(cycles, bool) or not isinstance(cycles, int) or cycles < 0:
-        raise ValueError(f"{where}: 'cycles' must be an integer >= 0, got {cycles!r}")
+    if isinstance(cycles, bool) or not isinstance(cycles, int) or not 0 <= cycles <= MAX_CYCLES:
+        raise ValueError(f"{where}: 'cycles' must be an integer in 0..{MAX_CYCLES}, got {_short(cycles)}")
     return Reference(
         kind=kind,
         amplitude=_number(t, "amplitude", where),
@@ -245,12 +261,16 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if not p.suffix and not p.exists():
         p = SCENARIO_DIR / f"{name_or_path}.toml"
     try:
-        text = p.read_text()
+        text = p.read_bytes().decode("utf-8")  # TOML is UTF-8
     except OSError as exc:
         known = ", ".join(sorted(q.stem for q in SCENARIO_DIR.glob("*.toml")))
         raise ValueError(f"{p}: cannot read scenario ({exc.strerror}); packaged scenarios: {known}") from exc
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{p}: not valid TOML: not UTF-8 text (byte {exc.start}: {exc.reason})") from exc
     try:
         data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+    except ValueError as exc:  # TOMLDecodeError, and int()'s digit limit that tomllib lets through
         raise ValueError(f"{p}: not valid TOML: {exc}") from exc
+    except RecursionError as exc:  # arrays / inline tables nested thousands deep
+        raise ValueError(f"{p}: not valid TOML: nested too deeply") from exc
     return parse_scenario(data, str(p))

@@ -27,6 +27,16 @@ def _param_pair(text: str) -> tuple[str, float]:
     return name.strip().upper(), v
 
 
+def _sysid(text: str) -> int:
+    try:
+        v = int(text, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a MAVLink system id 1..255, got {text!r}") from None
+    if not 1 <= v <= 255:
+        raise argparse.ArgumentTypeError(f"a MAVLink system id is 1..255, got {v}")
+    return v
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The simulator's options (shared by ``python -m simulator`` and ``fqlsni sim``)."""
     p.add_argument("--speed", type=float, default=1.0, help="simulated time per wall time (K x real time)")
@@ -48,6 +58,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--pose-port", type=int, default=14560, help="mocap stream destination (0: none)")
     g.add_argument("--pose-noise-m", type=float, default=3e-4, help="mocap position noise std, m")
     g.add_argument("--pose-noise-deg", type=float, default=0.15, help="mocap attitude noise std, deg")
+    s = p.add_argument_group("security and logs")
+    s.add_argument("--allow-sysid", action="append", type=_sysid, default=[], metavar="N",
+                   help="only system N may send to the vehicle (repeatable; default: anyone, as PX4)")
+    s.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key file (64 hex characters, mode 0600; PX4's SD-card key): "
+                        "with a key every frame is signed and unsigned input rejected; missing or all-zero: "
+                        "no signing until SETUP_SIGNING stores a key there")
+    s.add_argument("--truth-log", default=None, metavar="FILE",
+                   help="write the plant's true state to FILE (CSV, 50 Hz simulated) and events to "
+                        "FILE.events.jsonl")
     f = p.add_argument_group("fault injection")
     f.add_argument("--fault-pose-rate-hz", type=float, default=100.0)
     f.add_argument("--fault-pose-latency-ms", type=float, default=None)
@@ -71,7 +91,8 @@ def sim_config_from_args(args):
                      gcs_port=args.gcs_port, gcs_local_port=args.gcs_local_port, pose_port=args.pose_port,
                      host=args.host, bind_host=args.bind, own_position=args.own_position,
                      pose_position_std_m=args.pose_noise_m, pose_attitude_std_deg=args.pose_noise_deg,
-                     vehicle_file=args.vehicle, faults=faults).validate()
+                     vehicle_file=args.vehicle, faults=faults, allow_sysids=tuple(args.allow_sysid),
+                     signing_key=args.signing_key, truth_log=args.truth_log).validate()
 
 
 def vehicle_config(sim):
@@ -94,7 +115,9 @@ def vehicle_config(sim):
         host=sim.host, bind_host=sim.bind_host, vehicle_port=sim.vehicle_port,
         offboard_port=sim.offboard_port, gcs_local_port=sim.gcs_local_port, gcs_port=sim.gcs_port,
         own_position=sim.own_position, pose=pose, link_delay_s=f.link_delay_ms * 1e-3,
-        link_loss=f.link_loss, no_heartbeat=f.no_heartbeat, param_overrides=dict(f.param_overrides))
+        link_loss=f.link_loss, no_heartbeat=f.no_heartbeat, param_overrides=dict(f.param_overrides),
+        allow_sysids=frozenset(sim.allow_sysids) if sim.allow_sysids else None,
+        signing_key=sim.signing_key, truth_log=sim.truth_log)
 
 
 def run(args) -> int:
@@ -122,6 +145,17 @@ def run(args) -> int:
         if sim.pose_port:
             print(f"  mocap pose:   ATT_POS_MOCAP sysid 200 at {sim.faults.pose_rate_hz:g} Hz -> "
                   f"udpin://{sim.host}:{sim.pose_port}", file=sys.stderr)
+        if sim.signing_key:
+            state = "on (every frame signed, unsigned input rejected)" if v.signing.active else \
+                "off: no key in the file yet (SETUP_SIGNING stores one there)"
+            print(f"  signing:      {state}; key {sim.signing_key}", file=sys.stderr)
+        else:
+            print("  signing:      off (no --signing-key; SETUP_SIGNING keeps a key in memory only)",
+                  file=sys.stderr)
+        who = ", ".join(str(s) for s in sim.allow_sysids) if sim.allow_sysids else "anyone (as PX4)"
+        print(f"  senders:      {who}", file=sys.stderr)
+        if sim.truth_log:
+            print(f"  truth log:    {sim.truth_log} (+ .events.jsonl)", file=sys.stderr)
         print("  Ctrl-C stops.", file=sys.stderr, flush=True)
 
     signal.signal(signal.SIGTERM, lambda *_: vehicle.stop())

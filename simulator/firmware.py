@@ -156,6 +156,11 @@ class Firmware:
         return encode(*self.nav)
 
     @property
+    def last_setpoint_s(self) -> float:
+        """Simulated time of the newest accepted offboard setpoint (-inf: none yet)."""
+        return self._last_sp_s
+
+    @property
     def mode_name(self) -> str:
         return name_of(self.custom_mode)
 

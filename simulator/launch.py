@@ -88,6 +88,9 @@ class SimConfig:
     vehicle_file: str | None = None  # TOML with VehicleParams fields
     faults: FaultConfig = FaultConfig()
     ready_timeout_s: float = 60.0
+    allow_sysids: tuple[int, ...] = ()  # who may send to the vehicle (empty: anyone, as PX4)
+    signing_key: str | None = None  # signing key file (PX4's SD-card key); None: key in memory only
+    truth_log: str | None = None  # CSV of the plant's true state (+ '.events.jsonl'); None: none
 
     def validate(self) -> "SimConfig":
         if not (math.isfinite(self.speed) and 0.0 < self.speed <= 1000.0):
@@ -108,6 +111,19 @@ class SimConfig:
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
         self.faults.validate()
+        for sid in self.allow_sysids:
+            if not (isinstance(sid, int) and 1 <= sid <= 255):
+                raise ValueError(f"allow_sysids: a MAVLink system id is 1..255, got {sid!r}")
+        if self.signing_key is not None:
+            from sitl_bridge.signing import read_key_file
+            if os.path.exists(self.signing_key):
+                read_key_file(self.signing_key)  # SigningKeyError (a ValueError): mode, format
+            elif not os.path.isdir(os.path.dirname(os.path.abspath(self.signing_key))):
+                raise ValueError(f"signing_key: the directory of {self.signing_key} does not exist")
+        if self.truth_log is not None:
+            parent = os.path.dirname(os.path.abspath(self.truth_log))
+            if not os.path.isdir(parent):
+                raise ValueError(f"truth_log: directory {parent} does not exist")
         return self
 
     def to_argv(self) -> list[str]:
@@ -132,6 +148,12 @@ class SimConfig:
             argv.append("--own-position")
         if self.vehicle_file:
             argv += ["--vehicle", str(self.vehicle_file)]
+        for sid in self.allow_sysids:
+            argv += ["--allow-sysid", str(sid)]
+        if self.signing_key is not None:
+            argv += ["--signing-key", str(self.signing_key)]
+        if self.truth_log is not None:
+            argv += ["--truth-log", str(self.truth_log)]
         return argv
 
 

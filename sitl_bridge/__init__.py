@@ -9,7 +9,11 @@ time sync and motion-capture pose forwarding. One code path for all three.
 from .commands import CommandError, ParamError
 from .connection import Link, LinkError, VehicleStatus, connect
 from .mocap import ForwardConfig, Pose, PoseForwarder
+from .rx_policy import AddressPin, ReceivePolicy, is_authenticated
+from .signing import SigningConfig, SigningKeyError, SigningState, generate_key, load_key, write_key
 from .urls import Endpoint, parse_url
 
 __all__ = ["CommandError", "ParamError", "Link", "LinkError", "VehicleStatus", "connect",
-           "ForwardConfig", "Pose", "PoseForwarder", "Endpoint", "parse_url"]
+           "ForwardConfig", "Pose", "PoseForwarder", "Endpoint", "parse_url",
+           "AddressPin", "ReceivePolicy", "is_authenticated", "SigningConfig", "SigningKeyError",
+           "SigningState", "generate_key", "load_key", "write_key"]

@@ -8,6 +8,14 @@ MAV_TYPE_ONBOARD_CONTROLLER. Commands, modes and params come from `CommandsMixin
 
     with connect("udpin://0.0.0.0:14540") as link:   # waits for the vehicle's HEARTBEAT
         link.set_mode("AUTO.LOITER"); link.arm()
+
+Trust (docs/security.md): every parsed frame goes through one ``ReceivePolicy``
+(sitl_bridge.rx_policy): with a signing key (``connect(url, signing_key=FILE)``) unsigned,
+wrongly signed and replayed frames are rejected except PX4's unsigned allow-list, and
+everything we send is signed; ``allow_sysids`` restricts the senders. Rejected frames are
+counted by reason and never dispatched. A UDP link pins its peer: the configured one, or
+the sender of the first autopilot HEARTBEAT (signed, when we sign); later senders are
+dropped and counted (``foreign_address``). ``rx_stats()`` returns all the counters.
 """
 
 from __future__ import annotations
@@ -25,6 +33,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from . import px4_modes
 from .commands import CommandsMixin
 from .quiet import QuietWindow
+from .rx_policy import BAD_DATA, FOREIGN_ADDRESS, ReceivePolicy, is_authenticated
+from .signing import SigningConfig, SigningState
 from .timesync import TimeSyncEstimator
 from .transport import TransportError, open_transport
 from .urls import Endpoint, parse_url
@@ -162,18 +172,29 @@ class Link(CommandsMixin):
     def __init__(self, endpoint: Endpoint, source_system: int = 245,
                  source_component: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER,
                  heartbeat_rate_hz: float = 1.0, timesync_rate_hz: float = 0.0,
-                 target_system: int | None = None, target_component: int | None = None):
+                 target_system: int | None = None, target_component: int | None = None,
+                 signing: SigningConfig | SigningState | None = None,
+                 allow_sysids: Iterable[int] | None = None, peer: tuple[str, int] | None = None):
         self.endpoint = endpoint
-        self._transport = open_transport(endpoint)
+        self._transport = open_transport(endpoint, peer)
+        self._datagrams = endpoint.kind in ("udpin", "udpout")  # whole frames per read
         self._writer = _Writer(self)
         self._tx = mavlink.MAVLink(self._writer, source_system, source_component)
+        self._unsigned_tx = mavlink.MAVLink(self._writer, source_system, source_component)
         self._rx = mavlink.MAVLink(None, source_system, source_component)
         self._rx.robust_parsing = True
+        self.signing: SigningState | None = None
+        self.policy = ReceivePolicy(None, allow_sysids, name=str(endpoint))
+        self._rx_addr = None  # sender of the datagram being dispatched
+        self.rx_signed_frames = 0  # frames with the signed flag (any key), accepted or not
+        self.rx_valid_signed_frames = 0  # frames whose signature verified with our key
+        self.recent_rejects: deque[tuple[int, object]] = deque(maxlen=64)  # (rx ns, message)
         self.source_system, self.source_component = source_system, source_component
         self.target_system = target_system or 0
         self.target_component = target_component or 0
         self._fixed_target = target_system is not None
         self._send_lock = threading.RLock()
+        self.set_signing(signing)
         self._subs_lock = threading.Lock()
         self._subs: dict[str, list[Subscription]] = {}
         self._callbacks: dict[str, list[Callable]] = {}
@@ -206,7 +227,47 @@ class Link(CommandsMixin):
         for t in self._threads:
             t.start()
 
+    # --- signing and counters ---------------------------------------------------------
+    def set_signing(self, signing: SigningConfig | SigningState | None) -> None:
+        """Sign everything we send and demand signed frames (PX4 semantics), or stop (None)."""
+        state = SigningState(signing) if isinstance(signing, SigningConfig) else signing
+        with self._send_lock:
+            self.signing = state
+            self.policy.signing = state
+            self._tx.signing = state.mavlink_signing() if state is not None else mavlink.MAVLinkSigning()
+
+    @property
+    def rx_rejects(self) -> dict[str, int]:
+        """Frames and datagrams rejected, by reason (foreign_address, bad_data, unsigned,
+        bad_signature, replay, stale_timestamp, sysid_not_allowed, ...)."""
+        out = dict(self.policy.counts)
+        foreign = getattr(self._transport, "foreign_datagrams", 0)
+        if foreign:
+            out[FOREIGN_ADDRESS] = out.get(FOREIGN_ADDRESS, 0) + foreign
+        return out
+
+    def rx_stats(self) -> dict:
+        """JSON-ready receive counters of this port: ``{"port", "peer", "accepted",
+        "accepted_unauthenticated", "rejected": {reason: n}, "unsent", "signing"}``."""
+        peer = getattr(self._transport, "peer", None)
+        return {"port": str(self.endpoint), "peer": f"{peer[0]}:{peer[1]}" if peer else None,
+                "accepted": self.policy.accepted,
+                "accepted_unauthenticated": self.policy.accepted_unauthenticated,
+                "rejected": self.rx_rejects, "unsent": getattr(self._transport, "unsent", 0),
+                "signing": bool(self.signing is not None and self.signing.active)}
+
     # --- sending --------------------------------------------------------------------
+    def send_unsigned(self, name: str, *args) -> None:
+        """Encode and send one message *unsigned* even when the link signs (the readiness
+        probe uses it to learn whether the vehicle enforces signing). Not for normal use."""
+        with self._send_lock:
+            self._unsigned_tx.srcSystem, self._unsigned_tx.srcComponent = self._tx.srcSystem, self._tx.srcComponent
+            self._unsigned_tx.seq = self._tx.seq
+            msg = getattr(self._unsigned_tx, f"{name}_encode")(*args)
+            self._unsigned_tx.send(msg)
+            self._tx.seq = self._unsigned_tx.seq
+            self.sent_count += 1
+
     def send(self, msg) -> None:
         """Send an encoded pymavlink message (thread-safe)."""
         with self._send_lock:
@@ -307,17 +368,27 @@ class Link(CommandsMixin):
     def _rx_loop(self) -> None:
         try:
             while not self._stop.is_set():
-                data = self._transport.read(0.1)
+                data, addr = self._transport.read_from(0.1)
                 if not data:
                     continue
                 self._rx_ns = time.monotonic_ns()
+                self._rx_addr = addr
                 quiet = self.quiet
                 if quiet is not None and not _carries_timesync(data):
                     quiet.hold()  # a TIMESYNC request is answered at once: its RTT stays true
+                rx = self._rx
                 try:
-                    msgs = self._rx.parse_buffer(data) or []
+                    msgs = rx.parse_buffer(data) or []
                 except Exception:  # malformed bytes never kill the link
-                    self.bad_packets += 1
+                    msgs = None
+                if self._datagrams and (msgs is None or rx.buf_len() > 0):
+                    # a datagram holds whole frames: a torn one must not eat the next datagram
+                    rx.buf, rx.buf_index, rx.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
+                    rx.have_prefix_error = False
+                    if msgs is not None:
+                        self._bad(1)  # the torn frame at the end
+                if msgs is None:
+                    self._bad(1)
                     continue
                 for m in msgs:
                     self._dispatch(m)
@@ -325,11 +396,23 @@ class Link(CommandsMixin):
             if not self._stop.is_set():
                 self.rx_error = exc
 
+    def _bad(self, n: int) -> None:
+        self.bad_packets += n
+        self.policy.reject(BAD_DATA, n=n)
+
     def _dispatch(self, m) -> None:
-        t = m.get_type()
+        t = m._type
         if t == "BAD_DATA":
-            self.bad_packets += 1
+            self._bad(1)
             return
+        buf = m._msgbuf
+        if buf[0] == 0xFD and buf[2] & 1:
+            self.rx_signed_frames += 1
+        if self.policy.accept(m) is not None:
+            self.recent_rejects.append((self._rx_ns, m))
+            return  # rejected (counted by reason): never dispatched
+        if m._signed:
+            self.rx_valid_signed_frames += 1
         self.rx_counts[t] = self.rx_counts.get(t, 0) + 1
         if self.target_system and m.get_srcSystem() == self.target_system:
             self._count_seq(m)
@@ -375,11 +458,17 @@ class Link(CommandsMixin):
     def _on_heartbeat(self, m) -> None:
         if m.type in _NOT_VEHICLE_TYPES or m.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
             return
+        st = self.signing
+        if st is not None and st.active and not is_authenticated(m):
+            return  # allow-listed unsigned: discovery only, never our target or its state
         sysid, compid = m.get_srcSystem(), m.get_srcComponent()
+        if self.target_system and sysid != self.target_system:
+            return
+        pin = getattr(self._transport, "pin", None)
+        if pin is not None and self._rx_addr is not None and not pin(self._rx_addr):
+            return  # pinned to another address (the transport drops those anyway)
         if not self.target_system:
             self.target_system, self.target_component = sysid, compid
-        elif sysid != self.target_system:
-            return
         if not self.target_component:
             self.target_component = compid
         with self._status_cv:
@@ -408,6 +497,8 @@ class Link(CommandsMixin):
                 if self.timesync_rate_hz > 0 and now >= next_ts and self.target_system:
                     self.request_timesync()
                     next_ts = now + 1.0 / self.timesync_rate_hz
+                if self.signing is not None:
+                    self.signing.save_if_due()
             except OSError as exc:
                 self.rx_error = exc
             self._stop.wait(0.02)
@@ -419,6 +510,8 @@ class Link(CommandsMixin):
             if t is not threading.current_thread():
                 t.join(timeout=1.0)
         self._transport.close()
+        if self.signing is not None:
+            self.signing.save()
 
     def __enter__(self) -> "Link":
         return self
@@ -427,19 +520,37 @@ class Link(CommandsMixin):
         self.close()
 
 
+def signing_config(signing_key, *, link_id: int = 1, role: str = "agent") -> SigningConfig | SigningState | None:
+    """What ``connect(signing_key=...)`` accepts, as a config: a key file path (loaded with
+    ``signing.load_key``; timestamps in ``<file>.<role>.timestamps.json``), 32 raw bytes,
+    a ``SigningConfig``/``SigningState`` (passed through) or None (no signing).
+    SigningKeyError (a ValueError) on a bad key file."""
+    if signing_key is None or isinstance(signing_key, (SigningConfig, SigningState)):
+        return signing_key
+    if isinstance(signing_key, (bytes, bytearray)):
+        return SigningConfig(bytes(signing_key), link_id)
+    return SigningConfig.from_key_file(signing_key, link_id=link_id, role=role)
+
+
 def connect(url: str, *, wait_heartbeat_s: float | None = 10.0, baud: int | None = None,
             source_system: int = 245, source_component: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER,
             heartbeat_rate_hz: float = 1.0, timesync_rate_hz: float = 0.0,
-            target_system: int | None = None) -> Link:
+            target_system: int | None = None, signing_key=None, signing_role: str = "agent",
+            signing_link_id: int = 1, allow_sysids: Iterable[int] | None = None,
+            peer: tuple[str, int] | None = None) -> Link:
     """Open a link from a MAVSDK- or pymavlink-style URL and (unless wait_heartbeat_s is
     None) wait for the vehicle's HEARTBEAT, which sets target_system/component.
 
-    For a udpout link our heartbeat goes out at once, so the vehicle learns our address.
+    For a udpout link our heartbeat goes out at once, so the vehicle learns our address;
+    a udpin link sends nothing until the first autopilot HEARTBEAT pins its sender (or to
+    ``peer`` when given). ``signing_key``: see ``signing_config`` (a key file path usually);
+    SigningKeyError (ValueError) for a bad key file, before anything is opened.
     """
     ep = parse_url(url, baud)
+    signing = signing_config(signing_key, link_id=signing_link_id, role=signing_role)
     try:
         link = Link(ep, source_system, source_component, heartbeat_rate_hz, timesync_rate_hz,
-                    target_system)
+                    target_system, signing=signing, allow_sysids=allow_sysids, peer=peer)
     except OSError as exc:
         raise LinkError(f"cannot open {url}: {exc}") from exc
     if wait_heartbeat_s is not None:

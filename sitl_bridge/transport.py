@@ -1,7 +1,14 @@
 """Byte transports under a MAVLink link: UDP in/out, TCP client, serial (termios).
 
-Each exposes ``fileno()``, ``read(timeout_s) -> bytes`` (b'' on timeout), ``write(data)``
-and ``close()``. A UDP-in transport answers whoever last sent to it (PX4 SITL layout).
+Each exposes ``fileno()``, ``read(timeout_s) -> bytes`` (b'' on timeout),
+``read_from(timeout_s) -> (bytes, addr | None)``, ``write(data)`` and ``close()``.
+
+UDP links are pinned (``UdpTransport``): a udpout link talks only to its configured
+host:port; a udpin link talks to the peer it was given, or else to the address the owner
+pins with ``pin(addr)`` (``Link`` pins the sender of the first valid autopilot HEARTBEAT)
+and never follows a later sender. Until then nothing is sent (``unsent`` counts it).
+Once pinned, datagrams from any other address are dropped unparsed and counted
+(``foreign_datagrams``, reason ``foreign_address``).
 """
 
 from __future__ import annotations
@@ -12,6 +19,7 @@ import socket
 import termios
 import tty
 
+from .rx_policy import AddressPin
 from .urls import Endpoint
 
 
@@ -29,20 +37,44 @@ class _Base:
 
 
 class UdpTransport(_Base):
-    """UDP: 'udpin' binds host:port and replies to the last sender; 'udpout' sends to host:port."""
+    """UDP: 'udpin' binds host:port, 'udpout' sends to host:port; both pinned (module doc).
 
-    def __init__(self, ep: Endpoint):
+    ``peer``: for udpin, a fixed peer to talk to (default: pinned later with ``pin``)."""
+
+    def __init__(self, ep: Endpoint, peer: tuple[str, int] | None = None):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        self.peer: tuple[str, int] | None = None
         self.unsent = 0  # datagrams dropped because no peer was known yet
+        self.foreign_datagrams = 0  # datagrams from another address than the pinned peer
+        self.last_foreign: tuple[str, int] | None = None
         if ep.kind == "udpin":
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             self.sock.bind((ep.host, ep.port))
         else:
             self.sock.bind(("0.0.0.0", 0))
-            self.peer = (socket.gethostbyname(ep.host), ep.port)
-        self.fixed_peer = ep.kind == "udpout"
+            host = socket.gethostbyname(ep.host)
+            peer = ("127.0.0.1" if host == "0.0.0.0" else host, ep.port)  # 0.0.0.0 = loopback
+        if peer is not None:
+            peer = (socket.gethostbyname(peer[0]), int(peer[1]))
+        self.pin_state = AddressPin(peer)
+        self.fixed_peer = peer is not None
+
+    @property
+    def peer(self) -> tuple[str, int] | None:
+        """Where we send (None: not pinned yet)."""
+        return self.pin_state.peer
+
+    @peer.setter
+    def peer(self, addr: tuple[str, int] | None) -> None:  # re-point explicitly (tests, tools)
+        self.pin_state.peer = addr
+
+    @property
+    def pinned(self) -> bool:
+        return self.pin_state.pinned
+
+    def pin(self, addr: tuple[str, int]) -> bool:
+        """Talk only to addr from now on, unless pinned already; True when addr is the peer."""
+        return self.pin_state.pin(addr)
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -51,23 +83,31 @@ class UdpTransport(_Base):
     def local_port(self) -> int:
         return self.sock.getsockname()[1]
 
-    def read(self, timeout_s: float) -> bytes:
+    def read_from(self, timeout_s: float) -> tuple[bytes, tuple[str, int] | None]:
+        """One datagram and its sender; (b'', None) on timeout or a dropped foreign datagram."""
         if not self._wait(timeout_s):
-            return b""
+            return b"", None
         try:
             data, addr = self.sock.recvfrom(65535)
         except (BlockingIOError, ConnectionRefusedError):
-            return b""
-        if not self.fixed_peer:
-            self.peer = addr
-        return data
+            return b"", None
+        peer = self.pin_state.peer
+        if peer is not None and addr != peer:
+            self.foreign_datagrams += 1
+            self.last_foreign = addr
+            return b"", None
+        return data, addr
+
+    def read(self, timeout_s: float) -> bytes:
+        return self.read_from(timeout_s)[0]
 
     def write(self, data: bytes) -> None:
-        if self.peer is None:
+        peer = self.pin_state.peer
+        if peer is None:
             self.unsent += 1
             return
         try:
-            self.sock.sendto(data, self.peer)
+            self.sock.sendto(data, peer)
         except ConnectionRefusedError:
             pass  # nobody listening yet (ICMP port unreachable); UDP is fire-and-forget
 
@@ -94,6 +134,9 @@ class TcpTransport(_Base):
         if not data:
             raise TransportError("tcp peer closed the connection")
         return data
+
+    def read_from(self, timeout_s: float) -> tuple[bytes, None]:
+        return self.read(timeout_s), None
 
     def write(self, data: bytes) -> None:
         self.sock.sendall(data)
@@ -129,6 +172,9 @@ class SerialTransport(_Base):
         except BlockingIOError:
             return b""
 
+    def read_from(self, timeout_s: float) -> tuple[bytes, None]:
+        return self.read(timeout_s), None
+
     def write(self, data: bytes) -> None:
         view = memoryview(data)
         while view:
@@ -143,10 +189,10 @@ class SerialTransport(_Base):
         os.close(self.fd)
 
 
-def open_transport(ep: Endpoint):
-    """The transport for an endpoint."""
+def open_transport(ep: Endpoint, peer: tuple[str, int] | None = None):
+    """The transport for an endpoint (``peer``: a udpin link's fixed peer)."""
     if ep.kind in ("udpin", "udpout"):
-        return UdpTransport(ep)
+        return UdpTransport(ep, peer)
     if ep.kind == "tcpout":
         return TcpTransport(ep)
     if ep.kind == "serial":

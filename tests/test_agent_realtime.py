@@ -42,7 +42,8 @@ def test_fast_mocap_decoder_equals_pymavlink_parser_incl_truncated_payloads():
         fast = decode_att_pos_mocap(data)
         assert fast is not None and fast[1:] == (0, 0)
         slow = ref.parse_buffer(data)
-        assert [(m.time_usec, tuple(m.q), (m.x, m.y, m.z)) for m in slow] == fast[0]
+        assert [(m.time_usec, tuple(m.q), (m.x, m.y, m.z), m.get_srcSystem(), m.get_srcComponent())
+                for m in slow] == fast[0]
 
 
 def test_fast_mocap_decoder_counts_bad_crc_and_skips_foreign_and_defers_the_rest():

@@ -45,7 +45,7 @@ def test_a_1hz_px4_quadrotor_heartbeat_on_mavlink2_passes():
     s = by_name(checks_link.evaluate_link(link_obs(np.arange(0.3, 10, 1.0)), TH.link))
     assert s == {"link.heartbeat_rate": Status.PASS, "link.heartbeat_gap": Status.PASS,
                  "link.autopilot": Status.PASS, "link.mavlink_version": Status.PASS,
-                 "link.signing": Status.PASS}
+                 "link.signing": Status.WARN}  # unsigned: WARN by default (issue 10)
 
 
 def test_a_slow_or_interrupted_heartbeat_fails():

@@ -3,7 +3,7 @@ clock, and never lets a NaN/inf setpoint reach the plant.
 
 Regression for the --speed 8 crash: the loop ran hundreds of steps back to back without reading
 its sockets whenever it was a few ms behind (setpoints went stale for seconds, the plant
-diverged) and then GLOBAL_POSITION_INT's int16 velocity raised struct.error in _telemetry.
+diverged) and then GLOBAL_POSITION_INT's int16 velocity raised struct.error in the telemetry streams.
 """
 
 from __future__ import annotations
@@ -51,18 +51,18 @@ def test_a_diverged_estimate_is_sent_saturated_and_the_vehicle_keeps_running():
     for link in v.links:  # every stream due now
         for entry in link.streams.values():
             entry[1] = 0.0
-    v._telemetry()  # raised struct.error before
-    gpi = v._msg(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
+    v.streams.send_due()  # raised struct.error before
+    gpi = v.streams.build(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
     assert gpi is not None and v.links[0].pack(gpi) is not None and gpi.vx == 32767
     assert v.tx_guard.saturated > 0 and "GLOBAL_POSITION_INT" in v.tx_guard.by_type
     v.estimator.est = type(est)(**{**vars(est), "pos_ned_m": (math.nan, 0.0, math.inf), "xy_valid": True,
                                    "z_valid": True})
     before = v.tx_guard.skipped + v.tx_guard.saturated
-    v._telemetry()
+    v.streams.send_due()
     for link in v.links:
         for entry in link.streams.values():
             entry[1] = 0.0
-    v._telemetry()  # NaN/inf positions: saturated or skipped and counted, never raised
+    v.streams.send_due()  # NaN/inf positions: saturated or skipped and counted, never raised
     assert v.tx_guard.skipped + v.tx_guard.saturated > before
     v.close()
 
@@ -80,7 +80,7 @@ def test_nan_or_inf_set_attitude_target_is_rejected_and_never_reaches_the_plant(
     bad = client.set_attitude_target_encode(0, 1, 1, 0, list(q), 0.0, 0.0, 0.0, thrust).pack(client)
     rejected = v.rx.rejected_setpoints
     for _ in range(50):  # 0.2 s of a bad stream, over the wire path
-        v._datagram(bad, ("127.0.0.1", 1), v.links[0])
+        v.receive_datagram(bad, ("127.0.0.1", 1), v.links[0])
         v.step()
     assert v.rx.rejected_setpoints == rejected + 50
     assert v.firmware._att_sp is good  # the last usable setpoint still in force
@@ -90,7 +90,7 @@ def test_nan_or_inf_set_attitude_target_is_rejected_and_never_reaches_the_plant(
     assert abs(x[5]) < 1.0  # still hovering (vertical speed m/s)
     # the bad stream is not an offboard signal: after COM_OF_LOSS_T the failsafe runs
     for _ in range(int(round(1.2 / CONTROL_DT_S))):
-        v._datagram(bad, ("127.0.0.1", 1), v.links[0])
+        v.receive_datagram(bad, ("127.0.0.1", 1), v.links[0])
         v.step()
     assert v.firmware.counters.failsafes >= 1
     v.close()

@@ -3,14 +3,17 @@ packed into reused buffers, and the one it receives (ATT_POS_MOCAP), decoded dir
 
 pymavlink's encoder builds a message object, a field list and a header per call (about 40-60 us
 per message here). The agent's hot path sends exactly two messages per period with a fixed
-layout, so they are packed directly: MAVLink 2 framing (no signing), trailing-zero payload
-truncation as the spec requires, CRC-16/MCRF4XX with the message's CRC_EXTRA (pymavlink's
-``x25crc``, C-accelerated when ``fastcrc`` is installed). The output is byte-identical to
-pymavlink's (tests/test_agent_fast_mavlink.py).
+layout, so they are packed directly: MAVLink 2 framing, trailing-zero payload truncation as
+the spec requires, CRC-16/MCRF4XX with the message's CRC_EXTRA (pymavlink's ``x25crc``,
+C-accelerated when ``fastcrc`` is installed) and, when the link signs, the 13-byte MAVLink 2
+signature (incompat flag 0x01, link id, 48-bit timestamp taken from and advanced in the
+link's ``mav.signing`` exactly as pymavlink does, first 6 bytes of SHA-256(secret + frame +
+link id + timestamp)). The output is byte-identical to pymavlink's, signed or not
+(tests/test_agent_fast_mavlink.py, tests/test_signing_fast_path.py).
 
 Each packer is a duck-typed pymavlink message: ``Link.send(packer)`` calls ``packer.pack(mav)``
-with the link's own MAVLink object, so the sequence number, the system/component ids and the
-send lock stay the link's. A link that signs its messages gets pymavlink's encoder instead.
+with the link's own MAVLink object, so the sequence number, the system/component ids, the
+signing state and the send lock stay the link's.
 
 ``decode_att_pos_mocap`` reads the ATT_POS_MOCAP frames of one datagram (unsigned MAVLink 2,
 the form mocap bridges and our simulator send) with one CRC check and one ``unpack`` per
@@ -20,6 +23,7 @@ between frames) returns None and the caller uses pymavlink's parser.
 
 from __future__ import annotations
 
+import hashlib
 import struct
 from dataclasses import dataclass
 
@@ -31,6 +35,8 @@ from sitl_bridge.mocap import ForwardConfig, Pose, pose_covariance
 MAVLINK2_STX = 0xFD
 _HEADER = struct.Struct("<BBBBBBBHB")  # stx len incompat compat seq sysid compid msgid(lo16) msgid(hi8)
 _CRC = struct.Struct("<H")
+_LINK_TS = struct.Struct("<BQ")  # signature block: link id + 48-bit timestamp (first 7 bytes)
+_sha256 = hashlib.sha256
 _ATT_TARGET = struct.Struct("<I4f4fBBB")  # SET_ATTITUDE_TARGET wire order: time, q, rates, thrust, ids, mask
 _MOCAP = struct.Struct("<Q4f3f")  # ATT_POS_MOCAP wire order without the covariance extension
 _MOCAP_ID = mavlink.MAVLINK_MSG_ID_ATT_POS_MOCAP
@@ -51,10 +57,18 @@ class _Frame:
 
     def frame(self, mav) -> bytes:
         body = bytes(self.payload).rstrip(b"\x00") or b"\x00"  # MAVLink 2 truncates trailing zeros
-        header = _HEADER.pack(MAVLINK2_STX, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
-                              self.msg_id & 0xFFFF, self.msg_id >> 16)
+        sig = mav.signing
+        signed = sig.sign_outgoing
+        header = _HEADER.pack(MAVLINK2_STX, len(body), 1 if signed else 0, 0, mav.seq, mav.srcSystem,
+                              mav.srcComponent, self.msg_id & 0xFFFF, self.msg_id >> 16)
         crc = x25crc(header[1:] + body + self.crc_extra).crc
-        return header + body + _CRC.pack(crc)
+        buf = header + body + _CRC.pack(crc)
+        if not signed:
+            return buf
+        ts = sig.timestamp  # pymavlink's sign_packet: use the timestamp, then advance it by one
+        buf += _LINK_TS.pack(sig.link_id, ts)[:7]
+        sig.timestamp = ts + 1
+        return buf + _sha256(sig.secret_key + buf).digest()[:6]
 
 
 class AttitudeTargetPacker:
@@ -81,7 +95,7 @@ class AttitudeTargetPacker:
         return self
 
     def pack(self, mav, force_mavlink1: bool = False) -> bytes:
-        if force_mavlink1 or mav.signing.sign_outgoing:
+        if force_mavlink1:
             ms, mask, q, p, qr, r, thr = self._fallback
             return mav.set_attitude_target_encode(ms, self.target_system, self.target_component, mask, q,
                                                   p, qr, r, thr).pack(mav, force_mavlink1=force_mavlink1)
@@ -124,7 +138,7 @@ class OdometryForwarder:
         self.sent += 1
 
     def pack(self, mav, force_mavlink1: bool = False) -> bytes:
-        if force_mavlink1 or mav.signing.sign_outgoing:
+        if force_mavlink1:
             p = self._pose
             return mav.odometry_encode(p.time_usec, self._frame_id, mavlink.MAV_FRAME_BODY_FRD, *p.pos_ned_m,
                                        list(p.quat_wxyz), NAN, NAN, NAN, NAN, NAN, NAN, list(self._cov),
@@ -137,8 +151,9 @@ class OdometryForwarder:
 def decode_att_pos_mocap(data: bytes) -> tuple[list[tuple], int, int] | None:
     """The ATT_POS_MOCAP samples of one datagram of unsigned MAVLink 2 frames.
 
-    Returns ``(samples, foreign, bad)``: samples as ``(time_usec, (w, x, y, z), (x, y, z))``
-    tuples (q FRD -> NED, position NED m), the number of frames of other messages skipped and
+    Returns ``(samples, foreign, bad)``: samples as ``(time_usec, (w, x, y, z), (x, y, z), sysid,
+    compid)`` tuples (q FRD -> NED, position NED m, the sender's MAVLink ids from the header,
+    for the caller's sender check), the number of frames of other messages skipped and
     of ATT_POS_MOCAP frames with a wrong CRC; None when the datagram is not a clean sequence
     of unsigned MAVLink 2 frames (use pymavlink's parser then)."""
     n = len(data)
@@ -162,6 +177,6 @@ def decode_att_pos_mocap(data: bytes) -> tuple[list[tuple], int, int] | None:
             if length < _MOCAP.size:  # MAVLink 2 drops trailing zero bytes
                 payload += bytes(_MOCAP.size - length)
             t, w, qx, qy, qz, x, y, z = _MOCAP.unpack_from(payload)
-            samples.append((t, (w, qx, qy, qz), (x, y, z)))
+            samples.append((t, (w, qx, qy, qz), (x, y, z), data[off + 5], data[off + 6]))
         off = end
     return samples, foreign, bad

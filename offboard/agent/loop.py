@@ -23,6 +23,11 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from offboard.agent import safety
+from offboard.agent.monitors import AuthorityMonitor, Sample
+from offboard.agent.pose_gate import PoseGate, PoseGateConfig
+from offboard.agent.preflight import LAND_VALUE, offboard_loss_outcome
+from offboard.agent.verdict import Verdict
+from offboard.control.translational_fl import quat_from_euler
 from offboard.agent.cascade import Cascade, CascadeConfig, Command, Origin, idle_command
 from offboard.agent.estimator import EstimatorConfig, State, StateEstimator
 from offboard.agent.fast_mavlink import AttitudeTargetPacker, OdometryForwarder
@@ -70,6 +75,14 @@ class AgentConfig:
     log_flush_interval_s: float = FLUSH_INTERVAL_S  # flight.csv reaches the OS at least this often (wall)
     quiet: bool = True  # hold background threads while a period runs (sitl_bridge.quiet)
     gc_pacing: bool = True  # cyclic GC only right after a send (sitl_bridge.gc_pacer)
+    gate: PoseGateConfig = PoseGateConfig()  # pose plausibility (offboard.agent.pose_gate)
+    # pre-arm offboard-loss check (offboard.agent.preflight): 'check' refuses to arm when the
+    # vehicle would not land without the agent, 'set_land' sets COM_OBL_RC_ACT = 4 first,
+    # 'allow' arms anyway (logged)
+    offboard_loss: str = "check"
+    own_position: bool = False  # the vehicle keeps a position without our poses (GPS)
+    summary_interval_s: float = 1.0  # summary.json rewritten this often (wall) during the flight
+    link_lost_exit_s: float = 2.0  # wall seconds after link loss with nothing left to do -> exit
 
     @property
     def period_s(self) -> float:
@@ -110,6 +123,17 @@ class Agent:
         self.counts = dict(periods=0, poses=0, late_poses=0, predicted=0, rejected_poses=0,
                            overruns=0, hold_periods=0, limited=0, skipped_poses=0,
                            refs_ahead=0)
+        self.gate = PoseGate(cfg.gate, rate=cfg.clock_rate)
+        self.monitor = AuthorityMonitor(mission.authority, mission.limits)
+        self.verdict = Verdict()
+        self._prev_target_q = None  # the attitude target of the previous flying period
+        self._next_summary_wall = 0.0
+        self._link_lost_wall = math.nan
+        self._param_sub = None
+        self._params_read: dict[str, float] = {}
+        self._touchdown_planned = False
+        self._log_error_reported = False
+        self._authority_hold: tuple[float, float, float, float] | None = None  # t0, h, x, y
         # per-period wall timing, ms: compute = pose datagram read (the source's read_wall_s) ->
         # setpoint datagram sent (everything the period does before the send); control = the
         # pure control law inside it (estimator + cascade); log = everything after the send
@@ -123,8 +147,6 @@ class Agent:
         self.hover: HoverThrustEstimator | None = None
         self.origin: Origin | None = None
         self.t_arm = math.nan
-        self.status = "running"
-        self.error: str = ""
         self._gain_cols = [(ch, k) for ch, g in self.cascade.gains().items() for k in g]
         self._nan_body_head = (math.nan,) * 9  # sp_qw..sp_r, sp_thrust_norm, thrust_n of a row without a command
         self._ff_cols = ("x", "y", self.cascade.alt_channel)  # reference feed-forward, m/s^2
@@ -163,6 +185,19 @@ class Agent:
         self._period_usec = int(round(cfg.period_s * 1e6))
 
     # --- public ---------------------------------------------------------------------
+    @property
+    def status(self) -> str:
+        return self.verdict.status
+
+    @property
+    def error(self) -> str:
+        return self.verdict.detail if self.verdict.failed else ""
+
+    @property
+    def exit_code(self) -> int:
+        code = self.verdict.exit_code
+        return 1 if code is None else code
+
     def interrupt(self) -> None:
         """Ctrl-C: first -> land here and disarm; second -> hand over to AUTO.LAND."""
         self.interrupts += 1
@@ -172,14 +207,20 @@ class Agent:
         self.log.write_summary(self._summary())
         try:
             self._init_hover()
+            self._preflight()
+            self._watch_params()
             self.gc.start()
             while self.phase not in ("done", "aborted"):
                 self._iteration()
-            self.status = "completed" if self.status == "running" else self.status
+            if self.verdict.status == "running" and not self._mission_as_planned():
+                self._fail("failsafe", "mission_incomplete", "the mission did not run to its planned landing")
+            self.verdict.complete()
         except BaseException as exc:
-            self.status = "crashed"
-            self.error = f"{type(exc).__name__}: {exc}"
-            self._event("crash", self.error)
+            interrupted = isinstance(exc, KeyboardInterrupt)
+            detail = f"{type(exc).__name__}: {exc}"
+            self._fail("interrupted" if interrupted else "crashed", "interrupt" if interrupted else "crash",
+                       detail)
+            self._event("crash", detail)
             if self.link.status.armed:
                 try:
                     self.link.set_mode("AUTO.LAND", timeout_s=0.3, retries=2)
@@ -193,6 +234,8 @@ class Agent:
             if self._quiet_link and self.link.quiet is self.quiet:
                 self.link.quiet = None
             self.runner.close()
+            if self._param_sub is not None:
+                self._param_sub.close()
             summary = self._summary()
             self.log.write_summary(summary)
             self.log.close()
@@ -204,15 +247,21 @@ class Agent:
         period = cfg.period_s
         period_wall = period / self._rate_est
         if self.phase == "wait_pose" or math.isnan(self._deadline_wall):
-            timeout = 0.1
+            deadline = time.monotonic() + 0.1
         else:
-            timeout = max(0.0, self._deadline_wall - time.monotonic())
-        pose = self.pose.receive(timeout)
+            deadline = self._deadline_wall
+        while True:  # rejected poses do not end the wait: only a usable pose or the deadline
+            raw = self.pose.receive(max(0.0, deadline - time.monotonic()))
+            pose = self._gated(raw)
+            if pose is not None or raw is None or time.monotonic() >= deadline:
+                break
         wall = time.monotonic()
         if pose is not None:  # a backlog (the simulator bursting, a stall here): fly the newest
             while (newer := self.pose.receive(0.0)) is not None:
-                pose = newer
-                self.counts["skipped_poses"] += 1
+                newer = self._gated(newer)
+                if newer is not None:
+                    self.counts["skipped_poses"] += 1
+                    pose = newer
             read = getattr(self.pose, "read_wall_s", math.nan)  # the datagram's read time
             if read <= wall and wall - read < period_wall:
                 wall = read
@@ -244,9 +293,31 @@ class Agent:
             if self._pending_row is not None:
                 self._record(*self._pending_row)
                 self._pending_row = None
+        if sent >= self._next_summary_wall:  # summary.json kept current (a SIGKILL leaves this)
+            self._next_summary_wall = sent + self.cfg.summary_interval_s
+            self._check_log_health()
+            self.log.write_summary(self._summary(live=True))
         self.gc.collect_if_due()  # every iteration (also without a pose): after any send
         if ran:
             self.log_ms.append((time.monotonic() - sent) * 1e3)
+
+    def _gated(self, pose):
+        """The pose if the plausibility gate accepts it, else None (rejection counted)."""
+        if pose is None:
+            return None
+        if self.gate.check(pose, time.monotonic(), self.estimator.state, self._vehicle_now_s()) is None:
+            return pose
+        self.counts["rejected_poses"] += 1
+        return None
+
+    def _vehicle_now_s(self) -> float:
+        """The vehicle's clock from its newest ATTITUDE* time stamp (a lower bound), NaN if none."""
+        now = math.nan
+        for name in VEHICLE_CLOCK_MESSAGES:
+            m = self.link.latest.get(name)
+            if m is not None and not (m.time_boot_ms * 1e-3 <= now):
+                now = m.time_boot_ms * 1e-3
+        return now
 
     def _housekeeping(self, t: float) -> None:
         """After the setpoint has left: what does not shape this period's setpoint (the
@@ -263,8 +334,10 @@ class Agent:
             airborne = rel[2] > 0.15
             tilt = math.acos(max(-1.0, min(1.0, math.cos(s.euler_rad[0]) * math.cos(s.euler_rad[1]))))
             self.hover.update(cmd.thrust_norm, tilt, -s.acc_ned_m_s2[2], dt, airborne, cmd.saturated)
+            self._watch_authority(t, s, ref, rel, cmd)
             self._check_touchdown(t, s, ref, rel)
         self._drain_statustext()
+        self._drain_params()
         self._poll_commands(t)
         self._check_link(t)
         if self.phase == "flying":
@@ -292,9 +365,9 @@ class Agent:
             state = self.estimator.state.predict(t)
         else:
             if wall - self._wall0 > cfg.startup_timeout_s:
-                self.status = "aborted"
-                self.error = f"no pose within {cfg.startup_timeout_s:g} s"
-                self._event("no_pose", self.error)
+                why = self._no_pose_reason()
+                self._event("no_pose", why)
+                self._fail("link_lost", "no_pose", why)
                 self.phase = "aborted"
             return False
         self._t = t
@@ -314,12 +387,7 @@ class Agent:
         lim = self.mission.limits
         if gap_wall_s > lim.pose_timeout_s + lim.hold_s:
             return est_s
-        vehicle_now_s = math.nan
-        latest = self.link.latest
-        for name in VEHICLE_CLOCK_MESSAGES:
-            m = latest.get(name)
-            if m is not None and not (m.time_boot_ms * 1e-3 <= vehicle_now_s):
-                vehicle_now_s = m.time_boot_ms * 1e-3
+        vehicle_now_s = self._vehicle_now_s()
         if math.isnan(vehicle_now_s):
             return est_s
         return min(est_s, max(0.0, vehicle_now_s - self.estimator.state.t_s))
@@ -349,7 +417,7 @@ class Agent:
         hover = self.hover
         yaw_now = s.euler_rad[2]
         if self.interrupts and ph in ("wait_pose", "prestream", "enter_offboard", "arming"):
-            self.status = "interrupted"
+            self._fail("interrupted", "interrupt", f"Ctrl-C before take-off (phase {ph})")
             self._event("interrupt", f"Ctrl-C before take-off (phase {ph})")
             if self.link.status.armed:
                 self.runner.submit("disarm", self.link.disarm)
@@ -398,7 +466,7 @@ class Agent:
                 self._event("disarmed", "")
                 self._goto("done", t)
             elif t - self._phase_t0 > self.cfg.command_retry_s and not self.runner.busy:
-                self._release(t, "disarm not confirmed: AUTO.LAND")
+                self._release(t, "disarm not confirmed: AUTO.LAND", fail=False)
             return
         # --- flying --- (the mode watch runs after the send, see _housekeeping)
         if self.interrupts >= 2:
@@ -407,11 +475,15 @@ class Agent:
             return
         if self.interrupts == 1 and self._land_override is None:
             self._event("interrupt", "Ctrl-C: landing here, then disarm")
-            self.status = "interrupted"
+            self._fail("interrupted", "interrupt", "Ctrl-C: landed where it was")
             self._start_agent_land(t, s)
         watch = safety.pose_watchdog(age, cfg.period_s, self.mission.limits)
         if watch == safety.LAND:
-            self._event("pose_lost", f"no pose for {age:.2f} s: AUTO.LAND")
+            why = f"no pose for {age:.2f} s: AUTO.LAND"
+            if self.gate.consecutive_rejects:
+                why += f" ({self.gate.consecutive_rejects} rejected poses, last: {self.gate.last_reason})"
+            self._event("pose_lost", why)
+            self._fail("failsafe", "pose_lost", why)
             self._release(t, "pose lost")
             return
         if watch == safety.HOLD:
@@ -432,6 +504,7 @@ class Agent:
         breach = safety.check_fence(rel[0], rel[1], rel[2], self.mission.limits)
         if breach is not None and self._land_override is None:
             self._event("geofence", str(breach))
+            self._fail("failsafe", "geofence", str(breach))
             self._start_agent_land(t, s, into_fence=True)
             ref = self._reference(t, s, rel)
         dt = t - self._t_ctrl
@@ -492,15 +565,39 @@ class Agent:
         if self._land_override is None:
             return ref
         t0, h0, x, y = self._land_override
-        h = max(h0 - self.cfg.agent_land_speed_m_s * (t - t0), -0.2)
+        h = max(h0 - self.cfg.agent_land_speed_m_s * max(0.0, t - t0), -0.2)  # t0: descent start
         return RefPoint(tm, ref.phase_index, "land", x, y, h, ref.yaw, None, None, False)
 
-    def _start_agent_land(self, t: float, s: State, into_fence: bool = False) -> None:
+    def _start_agent_land(self, t: float, s: State, into_fence: bool = False, hold_s: float = 0.0) -> None:
+        """Land where the vehicle is (or at the nearest point inside the fence), after holding
+        its height for ``hold_s``."""
         rel = self._rel(s)
         x, y = rel[0], rel[1]
         if into_fence:
             x, y = safety.clamp_into_fence(x, y, self.mission.limits)
-        self._land_override = (t, max(rel[2], 0.0), x, y)
+        self._land_override = (t + hold_s, max(rel[2], 0.0), x, y)
+
+    def _watch_authority(self, t: float, s: State, ref: RefPoint, rel, cmd: Command) -> None:
+        """Control-authority monitors (offboard.agent.monitors) on the period just sent;
+        a trip: hold, then land where the vehicle is."""
+        r = cmd.refs_abs
+        p = s.pos_ned_m
+        err = math.sqrt((r["x"] - p[0]) ** 2 + (r["y"] - p[1]) ** 2 + (r["z"] - p[2]) ** 2)
+        roll, pitch, yaw = cmd.att_sp_rad
+        tilt = math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch))))
+        target = quat_from_euler(roll, pitch, yaw)
+        trip = self.monitor.update(Sample(t, self._phase_kind(ref), cmd.thrust_norm, tilt, s.quat_wxyz,
+                                          self._prev_target_q, rel[2], ref.h, err))
+        self._prev_target_q = target
+        if trip is None:
+            return
+        hold_s = self.mission.authority.hold_s
+        self._event("authority_lost", f"{trip}: {self.monitor.detail}; holding {hold_s:g} s, then landing",
+                    monitor=trip)
+        self._fail("lost_control", trip, f"{trip}: {self.monitor.detail}")
+        self._authority_hold = (t, hold_s)
+        if self._land_override is None:
+            self._start_agent_land(t, s, hold_s=hold_s)
 
     def _check_touchdown(self, t: float, s: State, ref: RefPoint, rel) -> None:
         cfg = self.cfg
@@ -511,12 +608,14 @@ class Agent:
                 self._touch_since = t
             elif t - self._touch_since >= cfg.touchdown_hold_s:
                 self._event("touchdown", f"h {rel[2]:.3f} m")
+                self._touchdown_planned = self._land_override is None and self._authority_hold is None
                 self.runner.submit("disarm", self.link.disarm)
                 self._goto("disarming", t)
                 return
         else:
             self._touch_since = math.nan
         if ref.done and t - self.t_arm > self.traj.end_s + cfg.land_timeout_s:
+            self._fail("failsafe", "no_touchdown", f"no touchdown {cfg.land_timeout_s:g} s after the mission end")
             self._release(t, f"no touchdown {cfg.land_timeout_s:g} s after the mission end")
 
     def _watch_mode(self, t: float) -> None:
@@ -532,13 +631,14 @@ class Agent:
                 ref = self._reference(t, self.estimator.state, None)
                 if self._phase_kind(ref) == "land":
                     self._event("disarmed", f"by the vehicle's land detector (mode {st.mode})")
+                    self._touchdown_planned = self._land_override is None
                 else:
                     self._event("disarmed_in_flight", f"vehicle disarmed (mode {st.mode})")
-                    if self.status == "running":
-                        self.status = "released"
+                    self._fail("failsafe", "disarmed_in_flight", f"vehicle disarmed in flight (mode {st.mode})")
                 self._goto("done", t)
                 return
             self._event("offboard_lost", f"vehicle left OFFBOARD: now {st.mode}")
+            self._fail("failsafe", "offboard_lost", f"vehicle left OFFBOARD: now {st.mode}")
             if self.cfg.on_offboard_lost == "land" and st.mode not in ("AUTO.LAND", "AUTO.RTL"):
                 self._release(t, "left OFFBOARD")
             else:
@@ -548,14 +648,25 @@ class Agent:
         age = self.link.heartbeat_age_s() * self.cfg.clock_rate
         if age > self.cfg.link_timeout_s and not self._link_lost:
             self._link_lost = True
-            self._event("link_lost", f"no HEARTBEAT for {age:.1f} s (vehicle clock)")
+            self._link_lost_wall = time.monotonic()
+            why = f"no HEARTBEAT for {age:.1f} s (vehicle clock) in phase {self.phase}"
+            self._event("link_lost", why)
             if self.phase == "flying" and self._land_override is None:
                 self._start_agent_land(t, self.estimator.state)
-            elif self.phase in ("prestream", "enter_offboard", "arming"):
+                why += ": landing by the agent's setpoints"
+            self._fail("link_lost", "link_lost", why + self._last_known())
+            if self.phase in ("prestream", "enter_offboard", "arming"):
                 self._abort(t, "link lost before take-off")
         elif age <= self.cfg.link_timeout_s and self._link_lost:
             self._link_lost = False
+            self._link_lost_wall = math.nan
             self._event("link_restored", "")
+        if self._link_lost and self.phase in ("released", "disarming", "wait_pose") and \
+                time.monotonic() - self._link_lost_wall > self.cfg.link_lost_exit_s:
+            # nothing left to do without a link: the vehicle's own failsafes have it
+            self._event("link_lost_exit", f"no link for {self.cfg.link_lost_exit_s:g} s more in phase "
+                        f"{self.phase}: stopping{self._last_known()}")
+            self._goto("done", t)
 
     def _poll_commands(self, t: float) -> None:
         if self._retry is not None and t >= self._retry[0] and not self.runner.busy:
@@ -579,24 +690,55 @@ class Agent:
             self._retry = (t + 0.5, what, fn)  # the vehicle may just not be ready yet (EKF alignment)
             return
         if self.phase in ("prestream", "enter_offboard", "arming"):
-            self._abort(t, f"{what} refused: {err}")
+            hint = ""
+            if getattr(err, "result", None) in TRANSIENT:
+                hint = (f" (the vehicle was not ready for {self.cfg.command_retry_s:g} s: PX4 SITL refuses "
+                        "arming for ~35 s after boot; wait, or raise --command-retry)")
+            text = self.link.last_statustext()
+            self._abort(t, f"{what} refused: {err}{hint}" + (f"; vehicle says: {text}" if text else ""),
+                        status="refused" if what in ("arm", "OFFBOARD") else "link_lost")
         elif self.phase == "disarming":
-            self._release(t, "disarm refused")
+            self._release(t, "disarm refused", fail=False)
 
-    def _release(self, t: float, why: str) -> None:
-        """Hand the vehicle to its own AUTO.LAND and stop streaming."""
+    def _release(self, t: float, why: str, fail: bool = True) -> None:
+        """Hand the vehicle to its own AUTO.LAND and stop streaming (``fail``: the mission
+        did not go as planned; False after a planned touchdown whose disarm was refused)."""
         if self.link.status.armed and self.link.status.mode != "AUTO.LAND":
             self.runner.submit("AUTO.LAND", self.link.set_mode, "AUTO.LAND")
         self._event("release", why)
-        if self.status == "running":
-            self.status = "released"
+        if fail:
+            self._fail("failsafe", "release", why)
         self._goto("released", t)
 
-    def _abort(self, t: float, why: str) -> None:
-        self.status = "aborted"
-        self.error = why
+    def _abort(self, t: float, why: str, status: str = "refused") -> None:
+        self._fail(status, "abort", why)
         self._event("abort", why)
         self._goto("aborted", t)
+
+    def _fail(self, status: str, cause: str, detail: str) -> None:
+        """A failing verdict (the first one decides, offboard.agent.verdict)."""
+        if self.verdict.fail(status, cause, detail, self._t):
+            self._event("verdict", f"{status} ({cause}): {detail}", status=status, cause=cause)
+
+    def _last_known(self) -> str:
+        st = self.link.status
+        s = self.estimator.state
+        h = f", h {self._rel(s)[2]:.2f} m" if s is not None and self.origin is not None else ""
+        return f"; last seen {'armed' if st.armed else 'disarmed'} in {st.mode}{h}"
+
+    def _no_pose_reason(self) -> str:
+        why = f"no usable pose within {self.cfg.startup_timeout_s:g} s"
+        rej = {k: v for k, v in self.gate.counts.items() if v}
+        src = getattr(self.pose, "rejections", None)
+        if rej:
+            why += f"; rejected by the pose gate: {rej}"
+        if src:
+            why += f"; rejected at the source: {dict(src)}"
+        return why
+
+    def _mission_as_planned(self) -> bool:
+        """Touchdown in the mission's own landing, no override, nothing failed."""
+        return self._touchdown_planned
 
     def _goto(self, phase: str, t: float) -> None:
         self._event("phase", phase)
@@ -611,6 +753,57 @@ class Agent:
         self.progress.events += 1
         if kind != "phase" and kind != "command_ok":
             self.progress.last_event = f"{kind}: {detail}"
+
+    def _preflight(self) -> None:
+        """Before arming: will the vehicle land by itself if the agent dies? (COM_OBL_RC_ACT,
+        offboard.agent.preflight). Refuses to arm when it would not, unless configured."""
+        mode = self.cfg.offboard_loss
+        try:
+            act = int(round(self.link.get_param("COM_OBL_RC_ACT", timeout_s=0.5, retries=3)))
+        except Exception as exc:
+            if mode == "allow":
+                self._event("offboard_loss_unknown", f"COM_OBL_RC_ACT unreadable ({exc}); arming anyway")
+                return
+            if mode != "set_land":
+                self._abort(0.0, f"COM_OBL_RC_ACT unreadable ({exc}): cannot tell whether the vehicle lands "
+                            "without the agent (--offboard-loss-land sets it, --allow-unsafe-offboard-loss "
+                            "skips the check)")
+                return
+            act = -1
+        out = offboard_loss_outcome(act, self.cfg.own_position)
+        self._event("offboard_loss_action", out.text, lands=out.lands)
+        if out.lands:
+            return
+        if mode == "set_land":
+            try:
+                got = self.link.set_param("COM_OBL_RC_ACT", LAND_VALUE, timeout_s=0.5, retries=3)
+            except Exception as exc:
+                self._abort(0.0, f"could not set COM_OBL_RC_ACT = 4 (Land): {exc}")
+                return
+            self._event("param_set", f"COM_OBL_RC_ACT = {got:g} (Land), was {act}")
+            return
+        if mode == "allow":
+            self._event("offboard_loss_unsafe", f"{out.text}; arming anyway (--allow-unsafe-offboard-loss)")
+            return
+        self._abort(0.0, f"{out.text}: the vehicle would not land if the agent died. Set COM_OBL_RC_ACT = 4 "
+                    "(Land), e.g. `fqlsni fly --offboard-loss-land`, or accept the risk with "
+                    "--allow-unsafe-offboard-loss")
+
+    def _watch_params(self) -> None:
+        """From here on, any PARAM_VALUE is one the agent did not ask for: a change under it."""
+        if self.phase != "aborted":
+            self._param_sub = self.link.subscribe("PARAM_VALUE", maxsize=64)
+
+    def _drain_params(self) -> None:
+        sub = self._param_sub
+        if sub is None:
+            return
+        while (m := sub.get(0.0)) is not None:
+            name = m.param_id.decode(errors="replace") if isinstance(m.param_id, bytes) else str(m.param_id)
+            name = name.split("\x00", 1)[0]
+            self.counts["params_changed"] = self.counts.get("params_changed", 0) + 1
+            self._event("param_changed", f"{name} = {m.param_value:g} (PARAM_VALUE the agent did not ask for)",
+                        param=name, sender=m.get_srcSystem())
 
     def _init_hover(self) -> None:
         cfg = self.cfg
@@ -726,23 +919,53 @@ class Agent:
                 "pause_p50_ms": float(np.percentile(p, 50)), "pause_p99_ms": float(np.percentile(p, 99)),
                 "pause_max_ms": float(p.max())}
 
-    def _summary(self) -> dict:
+    def _check_log_health(self) -> None:
+        """A log file that could not be written (disk full) is an event, once: what was lost."""
+        c = self.log.counters
+        if c.error and not self._log_error_reported:
+            self._log_error_reported = True
+            self._event("log_write_failed", f"{c.error}; rows dropped so far {c.rows_dropped}, failed flushes "
+                        f"{c.flush_failures} (rows buffered then are lost), events dropped {c.events_dropped}; "
+                        "the flight goes on", rows_dropped=c.rows_dropped, flush_failures=c.flush_failures)
+
+    def rejections(self) -> dict:
+        """Every rejected input, by port and reason (summary.json, docs/security.md)."""
+        out = {"pose_gate": {k: v for k, v in self.gate.counts.items() if v}}
+        src = getattr(self.pose, "rejections", None)
+        if src is not None:
+            out[f"pose_source {getattr(self.pose, 'url', type(self.pose).__name__)}"] = dict(src)
+        rej = getattr(self.link, "rx_rejects", None)
+        if rej is not None:
+            out[f"vehicle_link {self.link.endpoint}"] = dict(rej)
+        return out
+
+    def _summary(self, live: bool = False) -> dict:
+        """The run's summary; ``live``: the cheap form written every second during the flight
+        (no metrics, no timing percentiles)."""
         nominal_ms = self.cfg.period_s / self.cfg.clock_rate * 1e3
-        try:
-            metrics = self.metrics()
-        except Exception as exc:  # metrics must never cost the log
-            metrics = {"error": str(exc)}
+        metrics = None
+        if not live:
+            try:
+                metrics = self.metrics()
+            except Exception as exc:  # metrics must never cost the log
+                metrics = {"error": str(exc)}
         return {
             "mission": self.mission.name, "mission_source": self.mission.source,
             "controller": self.cfg.controller, "setpoint": self.cfg.setpoint,
             "speed": self.cfg.clock_rate, "vehicle": self.vehicle_label, "status": self.status,
-            "error": self.error, "metrics": metrics, "events": self.log.events,
+            "exit_code": self.verdict.exit_code, "verdict": self.verdict.as_dict(), "live": live,
+            "phase": self.phase, "error": self.error, "metrics": metrics, "events": self.log.events,
+            "rejections": self.rejections(),
+            "authority": {"tripped": self.monitor.tripped, "longest_run_s": dict(self.monitor.worst)},
+            "log": {"error": self.log.counters.error, "flush_failures": self.log.counters.flush_failures,
+                    "events_dropped": self.log.counters.events_dropped,
+                    "summary_failures": self.log.counters.summary_failures},
             "counts": dict(self.counts, rows=self.log.rows, rows_written=self.log.counters.rows_written,
                            rows_dropped=self.log.counters.rows_dropped, forwarded_poses=
                            self.forwarder.sent if self.forwarder else 0),
             "hover_thrust_norm": {"initial": getattr(self, "hover_initial", None),
                                   "final": self.hover.value if self.hover else None},
-            "timing": self.timing(nominal_ms),
+            "timing": None if live else self.timing(nominal_ms),
             "gc": self._gc_summary(),
             "flight_s": (self._t - self.t_arm) if math.isfinite(self.t_arm) else 0.0,
             "wall_s": time.monotonic() - self._wall0,

@@ -49,17 +49,24 @@ class MocapLinkSource:
     calling thread: no receive thread and no queue, so a pose goes from the socket to the
     control law without a thread hand-off, and nothing else parses while the period runs.
 
+    Authenticated: poses only from the configured motion-capture system (``sysid``/``compid``;
+    None: the first sender's) and, on UDP, only from the address of the first accepted frame
+    (pinned); everything else is counted in ``rejections`` by reason and dropped:
+    ``foreign_address``, ``foreign_system``, ``bad_frame`` (CRC, torn, undecodable),
+    ``bad_sample`` (NaN, degenerate quaternion), ``no_timesync`` (mocap-local before TIMESYNC),
+    ``other_message`` (not ATT_POS_MOCAP). Plausibility is the agent's pose gate's job.
+
     ``read_wall_s``: ``time.monotonic()`` when the datagram of the last returned pose was read
-    (the agent times its compute from there). Malformed packets and bad samples are counted
-    in ``bad``; other messages on the stream are ignored (``foreign``); a failing transport
-    (a closed TCP stream, a vanished serial device) reads as no pose (``error`` says why),
-    so the agent's pose-loss failsafe handles it.
+    (the agent times its compute from there). A failing transport (a closed TCP stream, a
+    vanished serial device) reads as no pose (``error`` says why), so the agent's pose-loss
+    failsafe handles it.
     """
 
     forwards_to_vehicle = True  # the vehicle's EKF needs these poses (lab set-up)
     via_link = None  # not carried by the vehicle link
 
-    def __init__(self, url: str, clock: str = "vehicle", vehicle_link: Link | None = None):
+    def __init__(self, url: str, clock: str = "vehicle", vehicle_link: Link | None = None,
+                 sysid: int | None = None, compid: int | None = None):
         if clock not in ("vehicle", "local"):
             raise ValueError("mocap clock must be 'vehicle' or 'local'")
         if clock == "local" and vehicle_link is None:
@@ -74,8 +81,12 @@ class MocapLinkSource:
         self._datagrams = ep.kind in ("udpin", "udpout")  # whole frames per read: the fast decoder
         self._mav = self._new_parser()
         self._pending: deque[tuple[Pose, float]] = deque()
-        self.bad = 0
-        self.foreign = 0
+        for name, v in (("sysid", sysid), ("compid", compid)):
+            if v is not None and not 1 <= v <= 255:
+                raise ValueError(f"mocap {name} must be in 1..255, got {v}")
+        self.sysid, self.compid = sysid, compid  # None: learnt from the first frame, then fixed
+        self.peer: tuple | None = None  # the pinned sender address (UDP)
+        self._rejections: dict[str, int] = {}
         self.received = 0
         self.error = ""
         self.read_wall_s = math.nan
@@ -87,13 +98,13 @@ class MocapLinkSource:
         extra = 0  # datagrams read past the deadline (a backlog of other messages)
         while True:
             try:
-                data = self.transport.read(max(0.0, deadline - time.monotonic()))
+                data, addr = self.transport.read_from(max(0.0, deadline - time.monotonic()))
             except (OSError, ValueError) as exc:  # the stream is gone (closed: ValueError): no pose
                 self.error = f"{type(exc).__name__}: {exc}"
                 time.sleep(max(0.0, deadline - time.monotonic()))
                 return None
             if data:
-                self._parse(data, time.monotonic())
+                self._parse(data, time.monotonic(), addr)
                 if self._pending:
                     return self._take()
                 # a datagram without a pose: keep reading what is waiting (bounded, so a flood
@@ -113,45 +124,88 @@ class MocapLinkSource:
         pose, self.read_wall_s = self._pending.popleft()
         return pose
 
-    def _parse(self, data: bytes, read_wall_s: float) -> None:
+    @property
+    def rejections(self) -> dict[str, int]:
+        """Rejected input by reason (datagrams from another address are dropped, unparsed, by
+        the pinned transport)."""
+        out = dict(self._rejections)
+        foreign = getattr(self.transport, "foreign_datagrams", 0)
+        if foreign:
+            out["foreign_address"] = foreign
+        return out
+
+    @property
+    def bad(self) -> int:
+        r = self.rejections
+        return r.get("bad_frame", 0) + r.get("bad_sample", 0) + r.get("no_timesync", 0)
+
+    @property
+    def foreign(self) -> int:
+        r = self.rejections
+        return r.get("other_message", 0) + r.get("foreign_system", 0) + r.get("foreign_address", 0)
+
+    def _reject(self, reason: str, n: int = 1) -> None:
+        if n:
+            self._rejections[reason] = self._rejections.get(reason, 0) + n
+
+    def _parse(self, data: bytes, read_wall_s: float, addr=None) -> None:
         fast = decode_att_pos_mocap(data) if self._datagrams else None
         if fast is not None:
             samples, foreign, bad = fast
-            self.foreign += foreign
-            self.bad += bad
-            for t_usec, q, pos in samples:
+            self._reject("other_message", foreign)
+            self._reject("bad_frame", bad)
+            for t_usec, q, pos, sysid, compid in samples:
+                if not self._sender_ok(sysid, compid, addr):
+                    continue
                 try:
                     self._accept(Pose(t_usec, pos, q).normalised(), read_wall_s)
                 except ValueError:
-                    self.bad += 1
+                    self._reject("bad_sample")
             return
         if self._datagrams:  # a datagram holds whole frames: a torn one must not eat the next
             self._mav = self._new_parser()
         try:
             msgs = self._mav.parse_buffer(data) or []
         except Exception:  # malformed bytes never stop the stream
-            self.bad += 1
+            self._reject("bad_frame")
             return
         if self._datagrams and self._mav.buf_len() > 0:
-            self.bad += 1  # a torn frame at the end of the datagram
+            self._reject("bad_frame")  # a torn frame at the end of the datagram
         for m in msgs:
             t = m.get_type()
             if t == "BAD_DATA":
-                self.bad += 1
+                self._reject("bad_frame")
                 continue
             if t != "ATT_POS_MOCAP":
-                self.foreign += 1
+                self._reject("other_message")
+                continue
+            if not self._sender_ok(m.get_srcSystem(), m.get_srcComponent(), addr):
                 continue
             try:
                 self._accept(pose_from_att_pos_mocap(m), read_wall_s)
             except ValueError:
-                self.bad += 1
+                self._reject("bad_sample")
+
+    def _sender_ok(self, sysid: int, compid: int, addr) -> bool:
+        """The configured (or first) motion-capture system; the first accepted frame pins
+        the ids and, on UDP, the address."""
+        if (self.sysid is not None and sysid != self.sysid) or (self.compid is not None and compid != self.compid):
+            self._reject("foreign_system")
+            return False
+        if self.sysid is None:
+            self.sysid = sysid
+        if self.compid is None:
+            self.compid = compid
+        if addr is not None and self.peer is None:
+            self.peer = addr
+            self.transport.pin(addr)  # from now on the transport drops other senders unparsed
+        return True
 
     def _accept(self, pose: Pose, read_wall_s: float) -> None:
         if self.clock == "local":
             ts = self.vehicle_link.timesync
             if not ts.valid:
-                self.bad += 1
+                self._reject("no_timesync")
                 return
             pose = Pose(ts.to_vehicle_usec(pose.time_usec * 1000), pose.pos_ned_m, pose.quat_wxyz)
         self.received += 1
@@ -230,18 +284,21 @@ def load_plugin(spec: str, **options) -> PoseSource:
     return src
 
 
-def open_pose_source(spec: str, vehicle_link: Link, default_mocap_url: str | None) -> PoseSource:
+def open_pose_source(spec: str, vehicle_link: Link, default_mocap_url: str | None,
+                     sysid: int | None = None, compid: int | None = None) -> PoseSource:
     """From the --pose option: 'mocap' (the simulator's stream), 'mocap:URL',
-    'mocap-local:URL' (our clock), 'vehicle', or 'plugin:module:factory'."""
+    'mocap-local:URL' (our clock), 'vehicle', or 'plugin:module:factory'. ``sysid``/``compid``:
+    the motion-capture sender's MAVLink ids (None: the first sender's, then pinned)."""
+    ids = dict(sysid=sysid, compid=compid)
     if spec == "mocap":
         if default_mocap_url is None:
             raise ValueError("--pose mocap needs a URL when not flying the built-in simulator "
                              "(--pose mocap:udpin://0.0.0.0:PORT)")
-        return MocapLinkSource(default_mocap_url)
+        return MocapLinkSource(default_mocap_url, **ids)
     if spec.startswith("mocap:"):
-        return MocapLinkSource(spec[len("mocap:"):])
+        return MocapLinkSource(spec[len("mocap:"):], **ids)
     if spec.startswith("mocap-local:"):
-        return MocapLinkSource(spec[len("mocap-local:"):], clock="local", vehicle_link=vehicle_link)
+        return MocapLinkSource(spec[len("mocap-local:"):], clock="local", vehicle_link=vehicle_link, **ids)
     if spec == "vehicle":
         return VehiclePoseSource(vehicle_link)
     if spec.startswith("plugin:"):

@@ -30,6 +30,10 @@ def add_parser(subparsers) -> None:
     p.add_argument("--json", metavar="FILE", help="write the checks as JSON to FILE")
     p.add_argument("--thresholds", metavar="FILE",
                    help="TOML laid over offboard/config/readiness.toml")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing key file (fqlsni keygen): sign every frame we send and "
+                        "reject unsigned ones; the check then says whether the vehicle enforces "
+                        "it. Without --connect the built-in simulator uses the same key")
     p.add_argument("--speed", metavar="K", type=float, default=1.0,
                    help="built-in simulator only: speed factor (default 1, honest latencies)")
     p.set_defaults(func=run)
@@ -54,19 +58,26 @@ def run(args: argparse.Namespace) -> int:
     if args.speed <= 0:
         return _fail(f"--speed must be > 0, got {args.speed:g}")
     pose = (args.pose or "").strip()
+    key = getattr(args, "signing_key", None)
+    if key is not None:
+        from sitl_bridge.signing import SigningKeyError, load_key
+        try:
+            load_key(key)
+        except SigningKeyError as exc:
+            return _fail(str(exc))
     if args.connect:
         if pose == "mocap":
             return _fail("--pose mocap means the built-in simulator's stream; with --connect "
                          "name its address: --pose mocap:udpin://0.0.0.0:PORT")
         return _check(CheckConfig(args.connect, None if pose in ("", "none") else pose, None,
-                                  args.duration, args.arm_test, th), args, print_report, write_json,
+                                  args.duration, args.arm_test, th, key), args, print_report, write_json,
                       run_check, "fqlsni check: " + args.connect)
     from offboard.readiness.simulated import SimulatorUnavailable, simulated_vehicle
 
     try:
-        with simulated_vehicle(speed=args.speed) as sim:
+        with simulated_vehicle(speed=args.speed, signing_key=key) as sim:
             cfg = CheckConfig(sim.offboard_url, None if pose == "none" else (pose or "mocap"),
-                              sim.pose_url, args.duration, args.arm_test, th)
+                              sim.pose_url, args.duration, args.arm_test, th, key)
             return _check(cfg, args, print_report, write_json, run_check,
                           "fqlsni check: built-in simulator")
     except SimulatorUnavailable as exc:

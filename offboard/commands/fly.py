@@ -9,6 +9,8 @@ from __future__ import annotations
 
 DEFAULT_MISSION = "square"
 DEFAULT_SIM_SPEED = 3.0  # built-in simulator: what the agent keeps up with on 2 loaded cores
+# the built-in vehicle is set up as docs/px4_sitl.md tells a lab to set up theirs: offboard loss -> Land
+BUILTIN_PARAMS = {"COM_OBL_RC_ACT": 4}
 
 
 def add_parser(subparsers) -> None:
@@ -42,6 +44,19 @@ def add_parser(subparsers) -> None:
                    help="scale the duration of track and hold phases (default 1; shorter test flights)")
     p.add_argument("--hover-thrust", type=float, default=None,
                    help="normalised hover thrust to start from (default: read MPC_THR_HOVER)")
+    p.add_argument("--command-retry", type=float, default=8.0, metavar="S",
+                   help="vehicle seconds to keep asking for OFFBOARD/arming while the vehicle is not ready "
+                        "(default 8; PX4 SITL refuses arming for ~35 s after boot)")
+    p.add_argument("--mocap-sysid", type=int, default=None, metavar="N",
+                   help="MAVLink system id of the motion-capture sender (default: the first sender's, then pinned)")
+    p.add_argument("--mocap-compid", type=int, default=None, metavar="N",
+                   help="component id of the motion-capture sender (default: the first sender's, then pinned)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--offboard-loss-land", action="store_true",
+                   help="set COM_OBL_RC_ACT = 4 (Land) before arming when the vehicle would not land without "
+                        "the agent")
+    g.add_argument("--allow-unsafe-offboard-loss", action="store_true",
+                   help="arm even when the vehicle's offboard-loss action would not land it without the agent")
     p.add_argument("--no-live", action="store_true", help="no live display (also when not a terminal)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.set_defaults(func=run)
@@ -74,6 +89,7 @@ def run(args) -> int:
     from rich.console import Console
 
     from offboard.agent import Agent, AgentConfig
+    from offboard.agent.verdict import EXIT_CODES
     from offboard.agent.pose_sources import open_pose_source
     from offboard.commands._fly_view import LiveView, metrics_table
     from offboard.mission import MissionError, resolve
@@ -85,10 +101,10 @@ def run(args) -> int:
         mission = resolve(args.mission)
     except MissionError as exc:
         console.print(f"[red]mission error:[/] {exc}")
-        return 2
+        return EXIT_CODES["bad_input"]
     if args.track_scale <= 0 or not math.isfinite(args.track_scale):
         console.print("[red]--track-scale must be > 0[/]")
-        return 2
+        return EXIT_CODES["bad_input"]
     if args.track_scale != 1.0:
         mission = mission.shortened(args.track_scale)
     controller = args.controller or mission.controller
@@ -97,14 +113,17 @@ def run(args) -> int:
     speed = args.speed if args.speed is not None else (DEFAULT_SIM_SPEED if builtin else 1.0)
     if not (0 < speed <= 100 and math.isfinite(speed)):
         console.print("[red]--speed must be in (0, 100][/]")
-        return 2
+        return EXIT_CODES["bad_input"]
+    if not (math.isfinite(args.command_retry) and 0 < args.command_retry <= 600):
+        console.print("[red]--command-retry must be in (0, 600] s[/]")
+        return EXIT_CODES["bad_input"]
     try:
         vehicle = PAPER_VEHICLE if mission.vehicle == "paper" else load_vehicle(
             mission.vehicle if mission.vehicle.endswith(".toml") else
             Path(__file__).resolve().parents[2] / "simulator" / "vehicles" / f"{mission.vehicle}.toml")
     except ValueError as exc:
         console.print(f"[red]vehicle error:[/] {exc}")
-        return 2
+        return EXIT_CODES["bad_input"]
     log_dir = Path(args.log) if args.log else _default_log_dir(mission.name, controller)
     pose_spec = args.pose or ("mocap" if builtin else "vehicle")
 
@@ -112,17 +131,18 @@ def run(args) -> int:
         mocap_url = None
         label = args.connect or "built-in simulator"
         if builtin:
-            from simulator.launch import SimConfig, SimulatorError, free_udp_port, start_simulator
+            from simulator.launch import FaultConfig, SimConfig, SimulatorError, free_udp_port, start_simulator
 
             cfg = SimConfig(speed=speed, wind=args.wind, uncertainty=args.uncertainty, seed=args.seed,
                             offboard_port=free_udp_port(), vehicle_port=free_udp_port(), gcs_port=0,
                             pose_port=free_udp_port(),
-                            own_position=pose_spec == "vehicle")  # like SITL's GPS: no mocap needed
+                            own_position=pose_spec == "vehicle",  # like SITL's GPS: no mocap needed
+                            faults=FaultConfig(param_overrides=dict(BUILTIN_PARAMS)))
             try:
                 sim = stack.enter_context(start_simulator(cfg))
             except (SimulatorError, ValueError) as exc:
                 console.print(f"[red]simulator did not start:[/] {exc}")
-                return 3
+                return EXIT_CODES["link_lost"]
             url, mocap_url = sim.offboard_url, sim.pose_url
             label = f"built-in simulator x{speed:g} (wind {args.wind}, uncertainty {args.uncertainty:g})"
         else:
@@ -133,17 +153,21 @@ def run(args) -> int:
                                                timesync_rate_hz=max(1.0, speed)))
         except (LinkError, ValueError) as exc:
             console.print(f"[red]link error:[/] {exc}")
-            return 3
+            return EXIT_CODES["link_lost"]
         try:
-            pose = open_pose_source(pose_spec, link, mocap_url)
+            pose = open_pose_source(pose_spec, link, mocap_url, sysid=args.mocap_sysid, compid=args.mocap_compid)
         except (ValueError, OSError) as exc:
             console.print(f"[red]pose source error:[/] {exc}")
-            return 2
+            return EXIT_CODES["bad_input"]
         stack.callback(pose.close)
         acfg = AgentConfig(controller=controller, setpoint=setpoint, clock_rate=speed,
                            forward_pose=getattr(pose, "forwards_to_vehicle", True),
                            mass_kg=vehicle.mass_kg, g_m_s2=vehicle.g_m_s2,
-                           hover_thrust_norm=args.hover_thrust, seed=args.seed)
+                           hover_thrust_norm=args.hover_thrust, seed=args.seed,
+                           command_retry_s=args.command_retry,
+                           offboard_loss="set_land" if args.offboard_loss_land else
+                           "allow" if args.allow_unsafe_offboard_loss else "check",
+                           own_position=pose_spec == "vehicle")
         agent = Agent(link, pose, mission, acfg, log_dir, vehicle_label=label)
         console.print(f"flying [bold]{mission.name}[/] ({mission.duration_s:.0f} s) with "
                       f"[bold]{controller}[/], {setpoint} setpoints, pose {pose_spec}, {label}")
@@ -155,6 +179,7 @@ def run(args) -> int:
                 console.print("[yellow]Ctrl-C: landing and disarming (again: hand over to AUTO.LAND)[/]")
 
         old = signal.signal(signal.SIGINT, on_sigint)
+        old_term = signal.signal(signal.SIGTERM, on_sigint)  # SIGTERM: land and disarm, as Ctrl-C
         live = LiveView(agent, console, enabled=not args.no_live and console.is_terminal)
         try:
             with live:
@@ -164,6 +189,7 @@ def run(args) -> int:
             summary = json.loads(agent.log.summary_path.read_text())
         finally:
             signal.signal(signal.SIGINT, old)
+            signal.signal(signal.SIGTERM, old_term)
         plots = []
         if not args.no_plots and agent.log.rows > 0:
             try:
@@ -175,13 +201,18 @@ def run(args) -> int:
     console.print(metrics_table(summary))
     c = summary["counts"]
     tm = summary["timing"]
-    console.print(f"status [bold]{summary['status']}[/]{' (' + summary['error'] + ')' if summary['error'] else ''}; "
+    verdict = summary.get("verdict") or {}
+    console.print(f"status [bold]{summary['status']}[/]"
+                  f"{' [' + verdict['cause'] + ']' if verdict.get('cause') else ''}"
+                  f"{' (' + summary['error'] + ')' if summary['error'] else ''}; "
                   f"{c['periods']} periods, {c['late_poses']} late poses, {c['overruns']} overruns, "
                   f"compute p50 {tm['compute_p50_ms']:.2f} ms p99 {tm['compute_p99_ms']:.2f} ms; "
                   f"hover thrust {_num(summary['hover_thrust_norm']['initial'])} -> "
                   f"{_num(summary['hover_thrust_norm']['final'])}")
     for p in [summary["files"]["csv"], summary["files"]["summary"], summary["files"]["events"], *plots]:
         console.print(f"  wrote {p}")
-    if agent.interrupts:
-        return 130
-    return 0 if summary["status"] == "completed" else 1
+    rej = {k: v for k, v in (summary.get("rejections") or {}).items() if v}
+    if rej:
+        console.print(f"  rejected input: {rej}")
+    code = summary.get("exit_code")
+    return EXIT_CODES["crashed"] if code is None else int(code)

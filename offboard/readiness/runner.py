@@ -17,7 +17,7 @@ from sitl_bridge.commands import CommandError, ParamError
 from sitl_bridge.connection import LinkError, connect
 
 from . import checks_compute, checks_estimator, checks_link, checks_params, checks_pose
-from . import checks_telemetry, checks_timesync, offboard_probe
+from . import checks_signing, checks_telemetry, checks_timesync, offboard_probe
 from .observations import EstimatorObservation, TelemetryObservation
 from .recorder import LinkRecorder
 from .result import Check, Status, exit_code
@@ -34,6 +34,7 @@ class CheckConfig:
     duration_s: float
     arm_test: bool
     thresholds: Thresholds
+    signing_key: str | None = None  # key file: sign our frames, demand signed ones
 
 
 @dataclass
@@ -71,7 +72,8 @@ def run_check(cfg: CheckConfig) -> CheckRun:
     """Run every check against ``cfg.connect_url``; exit code 2 (and no checks) when
     nothing could be reached."""
     try:
-        link = connect(cfg.connect_url, wait_heartbeat_s=None, heartbeat_rate_hz=1.0)
+        link = connect(cfg.connect_url, wait_heartbeat_s=None, heartbeat_rate_hz=1.0,
+                       signing_key=cfg.signing_key, signing_role="check")
     except (LinkError, ValueError) as exc:
         return CheckRun([], EXIT_NO_CONNECTION, f"could not connect: {exc}")
     try:
@@ -93,21 +95,33 @@ def _session(link, cfg: CheckConfig) -> CheckRun:
 
 def _no_heartbeat(link, rec: LinkRecorder, cfg: CheckConfig) -> CheckRun:
     seen = sum(link.rx_counts.values())
+    rejects = link.rx_rejects
     if seen == 0:
+        why = (f"; {sum(rejects.values())} frames rejected ("
+               + ", ".join(f"{k} {v}" for k, v in sorted(rejects.items())) + ")") if rejects else ""
         return CheckRun([], EXIT_NO_CONNECTION,
                         f"could not connect: nothing received on {cfg.connect_url} within "
                         f"{cfg.thresholds.link.connect_timeout_s:g} s (is the vehicle running, "
-                        "and sending to this address?)")
+                        f"and sending to this address?){why}")
     # MAVLink arrives but no autopilot HEARTBEAT: judge the link with what was seen.
     systems = sorted({k[0] for k in rec.link_observation(time.monotonic()).seqs})
     link.target_system = systems[0] if systems else 0
     obs = rec.link_observation(time.monotonic())
     checks = checks_link.evaluate_link(obs, cfg.thresholds.link)
     checks.append(checks_link.evaluate_loss(obs, cfg.thresholds.loss))
+    signing = link.signing is not None and link.signing.active
+    if signing and link.policy.accepted_unauthenticated:
+        detail = ("autopilot HEARTBEATs arrive, but none signed with our key (with "
+                  "--signing-key only a signed HEARTBEAT identifies the vehicle)")
+    else:
+        detail = (f"MAVLink traffic from system(s) {', '.join(map(str, systems))} but no "
+                  "autopilot HEARTBEAT")
     checks.append(Check("link.target", Status.FAIL, f"{seen} packets, no HEARTBEAT",
-                        "vehicle HEARTBEAT", "MAVLink traffic from system(s) "
-                        f"{', '.join(map(str, systems))} but no autopilot HEARTBEAT: the vehicle "
-                        "cannot be identified, so nothing else was checked"))
+                        "vehicle HEARTBEAT", detail + ": the vehicle cannot be identified, so "
+                        "nothing else was checked"))
+    if signing and systems:
+        checks.append(checks_signing.evaluate_signing(checks_signing.probe_signing(
+            link, cfg.thresholds.link.request_timeout_s, 1)))
     return CheckRun(checks, exit_code(checks))
 
 
@@ -128,6 +142,8 @@ def _observe_and_probe(link, rec: LinkRecorder, cfg: CheckConfig) -> CheckRun:
         time.sleep(cfg.duration_s)  # streams keep being measured through the probes below
 
         values, errors = _read_params(link, th)
+        sig_probe = checks_signing.probe_signing(link, th.link.request_timeout_s,
+                                                 min(th.link.request_retries, 3))
         req = offboard_probe.Requests(th.link.request_timeout_s, th.link.request_retries)
         outcomes, armed_seen = offboard_probe.run_offboard_acceptance(link, th.offboard, req)
         arm_check = None
@@ -142,6 +158,7 @@ def _observe_and_probe(link, rec: LinkRecorder, cfg: CheckConfig) -> CheckRun:
 
         link_obs = rec.link_observation(session_end)
         checks += checks_link.evaluate_link(link_obs, th.link)
+        checks.append(checks_signing.evaluate_signing(sig_probe))
         checks.append(checks_link.evaluate_loss(link_obs, th.loss))
         checks += checks_timesync.evaluate_timesync(rec.timesync_observation(), th.timesync)
         clock_rate = rec.timesync_observation().clock_rate

@@ -3,6 +3,7 @@ running PX4 SITL (14540/14550/14560/14580) is never disturbed."""
 
 from __future__ import annotations
 
+import dataclasses
 import socket
 from contextlib import contextmanager
 from typing import Iterator
@@ -29,17 +30,24 @@ def free_udp_ports(n: int) -> list[int]:
 
 @contextmanager
 def simulated_vehicle(speed: float = 1.0, faults=None, seed: int = 0,
-                      own_position: bool = False) -> Iterator[object]:
-    """Start the simulator (optionally with a `FaultConfig`); yields the running handle
-    with ``offboard_url`` and ``pose_url``."""
+                      own_position: bool = False, signing_key: str | None = None) -> Iterator[object]:
+    """Start the simulator (optionally with a `FaultConfig`, and a signing key file that the
+    vehicle then uses as its SD-card key); yields the running handle with ``offboard_url``
+    and ``pose_url``."""
     try:
         from simulator.launch import FaultConfig, SimConfig, start_simulator
     except ImportError as exc:
         raise SimulatorUnavailable(f"the built-in simulator is not available ({exc})") from None
     offboard, vehicle, gcs, pose = free_udp_ports(4)
+    extra = {}
+    if signing_key is not None:
+        if "signing_key" not in {f.name for f in dataclasses.fields(SimConfig)}:
+            raise SimulatorUnavailable("this build's simulator cannot sign (SimConfig.signing_key)")
+        extra["signing_key"] = str(signing_key)
     cfg = SimConfig(speed=speed, wind="none", uncertainty=0.0, seed=seed,
                     offboard_port=offboard, vehicle_port=vehicle, gcs_port=gcs, pose_port=pose,
-                    own_position=own_position, faults=faults if faults is not None else FaultConfig())
+                    own_position=own_position, faults=faults if faults is not None else FaultConfig(),
+                    **extra)
     try:
         ctx = start_simulator(cfg)
         sim = ctx.__enter__()

@@ -1,0 +1,141 @@
+"""The plausibility gate every pose passes before the agent controls on it or forwards it.
+
+Pure logic: ``PoseGate.check(pose, wall_s, state)`` returns None (accepted) or the reason
+of the rejection, and counts it. Nothing rejected ever moves the gate's "newest" mark, so
+one forged or corrupt sample cannot lock out the real stream. Rules, in order:
+
+* ``nonfinite``: a NaN/inf position or quaternion.
+* ``not_newer``: a time stamp at or before the newest accepted one (duplicate, reordered).
+* ``time_backwards``: more than ``backwards_s`` before the newest accepted one (a clock that
+  jumped back, a replay).
+* ``time_future``: more than ``future_s`` after the vehicle time expected now: the newest
+  accepted stamp plus the wall time since it, times the vehicle-clock rate (``rate``).
+  Before the first lock the vehicle's own clock (``vehicle_now_s``, e.g. the newest
+  ATTITUDE time stamp) bounds it when known.
+* ``position_jump`` / ``attitude_jump``: the innovation against the estimator's
+  constant-velocity prediction to the pose's time exceeds what the vehicle can physically
+  do in the elapsed time: ``pos_margin_m + vel_margin_m_s * dt + acc_max_m_s2 * dt^2 / 2``
+  for the position, ``att_margin_rad + rate_max_rad_s * dt`` for the attitude.
+* Acquisition: until ``acquire_n`` consecutive samples agree with each other (increasing
+  time stamps less than ``acquire_gap_s`` apart, steps within the same physical bounds),
+  samples are counted as ``acquiring`` and not used; a sample that disagrees restarts it.
+
+Thresholds (defaults, see docs/security.md): ``future_s`` 0.25 s, ``backwards_s`` 0.1 s,
+acceleration 20 m/s^2 (2 g), position margin 0.05 m (100x the mocap noise), velocity
+margin 0.5 m/s (the filtered velocity's lag under 1 g), body rate 10 rad/s (2.6x PX4's
+MC_ROLLRATE_MAX of 220 deg/s), attitude margin 5 deg.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from sitl_bridge.mocap import Pose
+
+REASONS = ("nonfinite", "not_newer", "time_backwards", "time_future", "position_jump",
+           "attitude_jump", "acquiring")
+
+
+@dataclass(frozen=True)
+class PoseGateConfig:
+    future_s: float = 0.25
+    backwards_s: float = 0.1
+    acc_max_m_s2: float = 20.0
+    pos_margin_m: float = 0.05
+    vel_margin_m_s: float = 0.5
+    rate_max_rad_s: float = 10.0
+    att_margin_rad: float = math.radians(5.0)
+    acquire_n: int = 5
+    acquire_gap_s: float = 0.2
+
+
+def _angle_between(q0, q1) -> float:
+    """Rotation angle (rad) between two unit quaternions (w, x, y, z)."""
+    d = abs(sum(a * b for a, b in zip(q0, q1)))
+    return 2.0 * math.acos(min(1.0, d))
+
+
+@dataclass
+class PoseGate:
+    cfg: PoseGateConfig = PoseGateConfig()
+    rate: float = 1.0  # vehicle seconds per wall second (the simulator's speed factor)
+    counts: dict = field(default_factory=lambda: {r: 0 for r in REASONS})
+    accepted: int = 0
+    consecutive_rejects: int = 0
+    last_reason: str = ""
+
+    def __post_init__(self) -> None:
+        self._newest_usec: int | None = None
+        self._newest_wall_s = math.nan
+        self._cand: Pose | None = None  # the last sample of the acquisition run
+        self._cand_n = 0
+
+    @property
+    def locked(self) -> bool:
+        return self._newest_usec is not None
+
+    def check(self, pose: Pose, wall_s: float, state=None, vehicle_now_s: float = math.nan) -> str | None:
+        """None if ``pose`` may be used (it becomes the newest), else the reason (counted).
+        ``state``: the estimator's latest State (its ``predict(t)`` is the innovation's
+        reference), None before the first pose."""
+        reason = self._reason(pose, wall_s, state, vehicle_now_s)
+        if reason is None:
+            self._newest_usec = pose.time_usec
+            self._newest_wall_s = wall_s
+            self.accepted += 1
+            self.consecutive_rejects = 0
+            return None
+        self.counts[reason] += 1
+        self.consecutive_rejects += 1
+        self.last_reason = reason
+        return reason
+
+    def _reason(self, pose: Pose, wall_s: float, state, vehicle_now_s: float) -> str | None:
+        if not pose.is_finite():
+            return "nonfinite"
+        c = self.cfg
+        if self._newest_usec is None:
+            return self._acquire(pose, vehicle_now_s)
+        dt_us = pose.time_usec - self._newest_usec
+        if dt_us <= 0:
+            return "time_backwards" if -dt_us > c.backwards_s * 1e6 else "not_newer"
+        expected_usec = self._newest_usec + max(0.0, wall_s - self._newest_wall_s) * self.rate * 1e6
+        if pose.time_usec > expected_usec + c.future_s * 1e6:
+            return "time_future"
+        if state is not None:
+            t = pose.time_usec * 1e-6
+            dt = max(0.0, t - state.t_s)
+            pred = state.predict(t) if dt > 0 else state
+            return self._innovation(pose, pred.pos_ned_m, pred.quat_wxyz, dt)
+        return None
+
+    def _innovation(self, pose: Pose, pos_ref, quat_ref, dt: float) -> str | None:
+        c = self.cfg
+        err = math.dist(pose.pos_ned_m, pos_ref)
+        if err > c.pos_margin_m + c.vel_margin_m_s * dt + 0.5 * c.acc_max_m_s2 * dt * dt:
+            return "position_jump"
+        if _angle_between(pose.quat_wxyz, quat_ref) > c.att_margin_rad + c.rate_max_rad_s * dt:
+            return "attitude_jump"
+        return None
+
+    def _acquire(self, pose: Pose, vehicle_now_s: float) -> str | None:
+        """First lock: acquire_n mutually consistent samples (the last one is accepted)."""
+        c = self.cfg
+        if math.isfinite(vehicle_now_s) and pose.time_usec * 1e-6 > vehicle_now_s + c.future_s:
+            self._cand, self._cand_n = None, 0
+            return "time_future"
+        prev = self._cand
+        ok = False
+        if prev is not None:
+            dt = (pose.time_usec - prev.time_usec) * 1e-6
+            # a run of samples at rest or moving slowly: velocity unknown, so allow vel_margin
+            ok = 0.0 < dt <= c.acquire_gap_s and self._innovation(pose, prev.pos_ned_m, prev.quat_wxyz, dt) is None
+        if ok:
+            self._cand_n += 1
+        else:
+            self._cand_n = 1
+        self._cand = pose
+        if self._cand_n >= c.acquire_n:
+            return None
+        return "acquiring"

@@ -1,0 +1,94 @@
+"""The parameter service: PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET -> PARAM_VALUE.
+
+As PX4's ``MavlinkParametersManager``: the table is ``simulator.px4_params``; INT32 values
+travel bytewise in the float field. A refused value (unknown name, out of range, not
+finite, not an integer) gets a STATUSTEXT and PARAM_VALUE echoes the value still in force.
+A change is logged with its sender (``simulator.event_log``).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import TYPE_CHECKING
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as M  # noqa: E402
+
+from simulator.event_log import sender_of  # noqa: E402
+from simulator.firmware import SEV_INFO, SEV_WARNING  # noqa: E402
+from simulator.mavlink_link import Address, Link, addressed_to_us  # noqa: E402
+from simulator.px4_params import ParamError, decode_value, encode_value  # noqa: E402
+
+if TYPE_CHECKING:
+    from simulator.vehicle import SimVehicle
+
+
+def param_name(raw) -> str:
+    """The parameter id of a PARAM_* message as text (NUL-padded, possibly not ASCII)."""
+    if isinstance(raw, (bytes, bytearray)):
+        raw = raw.decode("ascii", errors="replace")
+    return str(raw).split("\x00", 1)[0].strip()
+
+
+class ParamService:
+    """Answers the PARAM_* protocol on the link a request came from."""
+
+    def __init__(self, vehicle: "SimVehicle") -> None:
+        self.v = vehicle
+
+    def _for_us(self, m) -> bool:
+        cfg = self.v.cfg
+        if addressed_to_us(cfg.sysid, cfg.compid, m.target_system, m.target_component):
+            return True
+        self.v.rx.foreign += 1
+        return False
+
+    def handle_param_request_list(self, m, addr: Address, link: Link) -> None:
+        if not self._for_us(m):
+            return
+        for i in range(len(self.v.params)):
+            self.send_param(link, i)
+
+    def handle_param_request_read(self, m, addr: Address, link: Link) -> None:
+        if not self._for_us(m):
+            return
+        params = self.v.params
+        if m.param_index >= 0:
+            if m.param_index < len(params):
+                self.send_param(link, m.param_index)
+            return
+        name = param_name(m.param_id)
+        if name in params.index_of:
+            self.send_param(link, params.index_of[name])
+
+    def handle_param_set(self, m, addr: Address, link: Link) -> None:
+        if not self._for_us(m):
+            return
+        v = self.v
+        params = v.params
+        name = param_name(m.param_id)
+        spec = params.by_name.get(name)
+        if spec is None:
+            v.statustext(SEV_WARNING, f"param set: unknown {name[:30]}")
+            return
+        old = params[name]
+        try:
+            params.set(name, decode_value(spec, m.param_value, m.param_type))
+            self._apply(name)
+        except (ParamError, ValueError) as exc:
+            v.statustext(SEV_WARNING, str(exc)[:50])
+        new = params[name]
+        if new != old:
+            v.events.param(name, old, new, sender_of(m, addr))
+        self.send_param(link, params.index_of[name])  # the value now in force
+
+    def _apply(self, name: str) -> None:
+        if name == "MAV_SYS_ID":
+            self.v.statustext(SEV_INFO, "MAV_SYS_ID takes effect after reboot")
+
+    def send_param(self, link: Link, index: int) -> None:
+        params = self.v.params
+        spec = params.specs[index]
+        wire = encode_value(spec, params[spec.name])
+        self.v.linkset.send(link, M.MAVLink_param_value_message(spec.name.encode(), wire, spec.kind,
+                                                                len(params), index))

@@ -1,0 +1,106 @@
+"""Flights of `square` against the built-in simulator while tests/attacker.py attacks
+(the attack suite's rig): real processes, real UDP on loopback, free ports."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from simulator.launch import FaultConfig, SimConfig, free_udp_port, start_simulator
+
+SPEED = 3.0
+SEED = 7
+TRACK_SCALE = "0.5"
+ATTACKER = [sys.executable, str(Path(__file__).with_name("attacker.py"))]
+FLY = [sys.executable, "-m", "offboard.cli", "fly"]
+
+
+@dataclass
+class Flight:
+    rc: int
+    summary: dict
+    events: list
+    attacker: dict = field(default_factory=dict)
+    sim_stats: dict = field(default_factory=dict)
+    out: str = ""
+
+    def names(self) -> list[str]:
+        return [e["event"] for e in self.events]
+
+    @property
+    def rmse_m(self) -> float:
+        """3-D position RMSE over the track and hold phases."""
+        m = self.summary["metrics"]
+        return math.sqrt(sum(m[c]["rmse"] ** 2 for c in ("x", "y", "z")))
+
+
+def _wait_armed(events: Path, proc, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        if events.exists() and '"armed"' in events.read_text():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def fly(log_dir: Path, attack: list[str] | None = None, *, mitm: list[str] | None = None,
+        after_armed_s: float = 1.5, sim: dict | None = None, fly_args: list[str] = (),
+        faults: dict | None = None, mission: str = "square", track_scale: str = TRACK_SCALE,
+        builtin_land: bool = True) -> Flight:
+    """Fly `square` (track scale 0.5, speed 3) with an optional attacker started
+    ``after_armed_s`` wall seconds after arming (``attack``: attacker argv with the
+    placeholders {pose}, {link}, {vehicle}), or an attacker in the pose path (``mitm``)."""
+    off, veh, pose_sim = free_udp_port(), free_udp_port(), free_udp_port()
+    pose_agent = free_udp_port() if mitm else pose_sim
+    params = {**({"COM_OBL_RC_ACT": 4} if builtin_land else {}), **(faults or {})}
+    cfg = SimConfig(speed=SPEED, seed=SEED, offboard_port=off, vehicle_port=veh, gcs_port=0,
+                    pose_port=pose_sim, faults=FaultConfig(param_overrides=params), **(sim or {}))
+    env = dict(os.environ, MPLBACKEND="Agg")
+    ports = {"pose": pose_agent, "link": off, "vehicle": veh}
+    with start_simulator(cfg) as s:
+        boot_wall = time.monotonic()
+        fmt = lambda argv: [a.format(**ports, boot=boot_wall, speed=SPEED) for a in argv]  # noqa: E731
+        mitm_proc = None
+        if mitm:
+            mitm_proc = subprocess.Popen(ATTACKER + ["mitm", "--listen", str(pose_sim), "--forward",
+                                                     str(pose_agent)] + fmt(mitm),
+                                         stdout=subprocess.PIPE, text=True)
+        agent = subprocess.Popen(FLY + [mission, "--connect", f"udpin://127.0.0.1:{off}", "--pose",
+                                        f"mocap:udpin://127.0.0.1:{pose_agent}", "--speed", str(SPEED),
+                                        "--seed", str(SEED), "--track-scale", track_scale, "--no-live",
+                                        "--no-plots", "--log", str(log_dir), *fly_args],
+                                 env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        att = None
+        try:
+            if attack is not None and _wait_armed(log_dir / "events.jsonl", agent, 30):
+                time.sleep(after_armed_s)
+                att = subprocess.Popen(ATTACKER + fmt(attack), stdout=subprocess.PIPE, text=True)
+            out, _ = agent.communicate(timeout=90)
+        finally:
+            if mitm_proc is not None and mitm_proc.poll() is None:
+                mitm_proc.terminate()  # prints its counts on SIGTERM
+            for p in (agent, att):
+                if p is not None and p.poll() is None:
+                    p.kill()
+        res = {}
+        for p in (att, mitm_proc):
+            if p is not None:
+                line = (p.communicate(timeout=10)[0] or "").strip().splitlines()
+                if line:
+                    res.update(json.loads(line[-1]))
+        s.stop()
+        stats = {}
+        for line in s.log_tail(200).splitlines():
+            if "FQLSNI_SIM_STATS" in line:
+                stats = json.loads(line.split("FQLSNI_SIM_STATS", 1)[1].strip())
+    if not (log_dir / "summary.json").exists():
+        raise AssertionError(f"no summary.json (agent exit {agent.returncode}):\n{out}")
+    summary = json.loads((log_dir / "summary.json").read_text())
+    events = [json.loads(x) for x in (log_dir / "events.jsonl").read_text().splitlines() if x.strip()]
+    return Flight(agent.returncode, summary, events, res, stats, out)

@@ -672,6 +672,14 @@ class SimTarget(FrameTarget):
         if st is not None and (st.key != (FUZZ_KEY if self.signed else None)):
             self.keys_provisioned += 1
             st.set_key(FUZZ_KEY if self.signed else None)
+        if st is not None and getattr(st, "_tx", 0) >= 2**48:
+            # MAVLink signing timestamps are 48-bit: beyond that every new stream is "stale"
+            # for good and our own frames carry a wrapped timestamp (reported as a bug); the
+            # harness puts the clock back so that the fuzzing goes on
+            self.note("violation", "signing timestamp moved beyond 48 bits (SETUP_SIGNING.initial_timestamp)",
+                      f"SigningState._tx = {st._tx} >= 2**48 after this input: every new signed stream is "
+                      "rejected as stale_timestamp, outgoing timestamps wrap")
+            st._tx = st.now_10us()
         if self.fed % self.step_every == 0:
             self.v.step()
             self.steps += 1
@@ -691,28 +699,38 @@ class SimTarget(FrameTarget):
         self._drain()
         M = _mav()
         enc = Encoder(sysid=77, compid=1)
-        how = "signed" if self._key() is not None else "plain"
-        req = self.resign(enc.pack(M.MAVLink_param_request_read_message(1, 1, b"", 0), how), self._key(),
-                          self._floor())
-        self.receive(req, self.addr, self.link)
-        deadline = time.monotonic() + 2.0
         got = False
-        p = M.MAVLink(None, 77, 1)
-        p.robust_parsing = True
-        while time.monotonic() < deadline and not got:
-            try:
-                data = self.sink.recv(65535)
-            except BlockingIOError:
-                time.sleep(0.01)
-                self.v.step()
-                continue
-            for m in p.parse_buffer(data) or []:
-                got = got or m.get_type() == "PARAM_VALUE"
+        clock_reset = False
+        for attempt in range(2):
+            how = "signed" if self._key() is not None else "plain"
+            req = self.resign(enc.pack(M.MAVLink_param_request_read_message(1, 1, b"", 0), how), self._key(),
+                              self._floor())
+            self.receive(req, self.addr, self.link)
+            deadline = time.monotonic() + 1.0
+            p = M.MAVLink(None, 77, 1)
+            p.robust_parsing = True
+            while time.monotonic() < deadline and not got:
+                try:
+                    data = self.sink.recv(65535)
+                except BlockingIOError:
+                    time.sleep(0.01)
+                    self.v.step()
+                    continue
+                for m in p.parse_buffer(data) or []:
+                    got = got or m.get_type() == "PARAM_VALUE"
+            if got or self.sstate is None:
+                break
+            # a fuzzed (authenticated) SETUP_SIGNING may have set the vehicle's signing clock
+            # far ahead, so that a new stream is "stale" (the protocol's rule, not a crash):
+            # put the clock back once and ask again
+            clock_reset = True
+            self.sstate._tx = self.sstate.now_10us()
+            self.sstate._streams = {}
         if not got:
             raise ContractViolation("sim: no PARAM_VALUE answer after the fuzz run")
         fw = self.v.firmware
         return {"steps": self.steps, "replies": self.replies, "rx": dict(vars(self.v.rx)),
-                "keys_provisioned_by_fuzz": self.keys_provisioned,
+                "keys_provisioned_by_fuzz": self.keys_provisioned, "signing_clock_reset": clock_reset,
                 "mode": str(getattr(fw, "mode_name", "?")), "armed": bool(fw.armed),
                 "policy": dict(getattr(getattr(self.link, "policy", None), "counts", {}) or {})}
 

@@ -18,7 +18,8 @@ inputs/s, findings by kind (crash = uncaught exception, hang = > 1 s for one inp
 violation, swallowed, divergence), libFuzzer's edge coverage (seeds -> end) and the line
 coverage of the target's modules from replaying the final corpus under coverage.py (seeds
 alone -> seeds + what the fuzzer kept). Reproducers of findings are written to ``--out``.
-Exit code 0 when there are no crashes, hangs or violations and ``square`` completed.
+Exit code 0 when there are no crashes and no hangs and ``square`` completed (the acceptance
+criteria); violations, swallowed exceptions and divergences are listed as bugs too.
 See docs/fuzzing.md.
 """
 
@@ -42,8 +43,8 @@ sys.path.insert(0, str(HERE))
 import fuzz_harness as H  # noqa: E402
 
 # share of --frames per target; "udp_sim" is the live simulator process over real UDP
-SHARES = {"sim": 0.30, "link": 0.22, "mocap_decode": 0.15, "mocap_source": 0.15, "mocap_stream": 0.05,
-          "udp_sim": 0.13}
+SHARES = {"sim": 0.18, "sim_signed": 0.10, "link": 0.12, "link_signed": 0.08, "mocap_decode": 0.14,
+          "mocap_source": 0.16, "mocap_stream": 0.06, "udp_sim": 0.16}
 # modules instrumented for atheris' coverage feedback (the receive paths and what they call)
 INSTRUMENT = ["simulator", "sitl_bridge", "offboard.agent.fast_mavlink", "offboard.agent.pose_sources",
               "offboard.agent.pose_gate", "offboard.mission", "offboard.scenario", "pymavlink.dialects",
@@ -456,15 +457,18 @@ def summarise(results: list[dict], wall: float, engine: str) -> dict:
             kinds[f["kind"]] = kinds.get(f["kind"], 0) + f["count"]
     inputs = sum(r["inputs"] for r in results)
     fly = [r["fly"] for r in results if "fly" in r]
-    ok = not any(kinds.get(k) for k in ("crash", "hang", "violation")) and all(f["status"] == "completed"
-                                                                                for f in fly)
+    # the acceptance criteria: no uncaught exception, no hang, `square` flown afterwards;
+    # violations / swallowed / divergences are bugs of another kind, listed and reported
+    ok = not any(kinds.get(k) for k in ("crash", "hang")) and all(f["status"] == "completed" for f in fly)
     return {"engine": engine, "inputs": inputs, "wall_s": wall, "findings_by_kind": kinds, "ok": ok,
             "fly": fly, "targets": results}
 
 
 def report_text(rep: dict) -> str:
     lines = [f"total {rep['inputs']:,d} inputs in {rep['wall_s']:.0f} s wall ({rep['engine']}); findings "
-             f"{rep['findings_by_kind'] or 'none'}; {'OK' if rep['ok'] else 'NOT OK'}"]
+             f"{rep['findings_by_kind'] or 'none'}",
+             f"acceptance (0 uncaught exceptions, 0 hangs{', square completed' if rep['fly'] else ''}): "
+             f"{'PASS' if rep['ok'] else 'FAIL'}"]
     for r in rep["targets"]:
         for f in r.get("findings", []):
             lines.append(f"  [{f['kind']}] {r['target']}: {f['key']} x{f['count']}  {f.get('reproducer', '')}")

@@ -97,6 +97,7 @@ STALE_TIMESTAMP = "stale_timestamp"  # a new stream more than a minute behind us
 UNSIGNED = "unsigned"
 
 _LINK_TS = struct.Struct("<BQ")  # link id + timestamp; the frame carries the first 7 bytes
+_sha256 = hashlib.sha256
 
 
 class SigningKeyError(ValueError):
@@ -510,6 +511,20 @@ class BoundSigning(mavlink.MAVLinkSigning):
     @sign_outgoing.setter
     def sign_outgoing(self, value) -> None:
         raise AttributeError("signing follows the SigningState's key")
+
+    def sign_bytes(self, frame: bytes) -> bytes:
+        """``frame`` (packed with incompat flag 0x01) + its 13-byte signature: the hand-packed
+        hot path's one call (same bytes as pymavlink's ``sign_packet``; the caller holds the
+        link's send lock, so no lock here)."""
+        st = self._state
+        ts = st._tx
+        now = int((st._clock() - MAVLINK_EPOCH_UNIX_S) * TIMESTAMP_UNITS_PER_S)
+        if now > ts:
+            ts = now
+        st._tx = ts + 1
+        st._dirty = True
+        buf = frame + _LINK_TS.pack(self.link_id, ts)[:7]
+        return buf + _sha256(st.key + buf).digest()[:6]
 
     @property
     def timestamp(self) -> int:  # type: ignore[override]

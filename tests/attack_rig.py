@@ -52,21 +52,29 @@ def _wait_armed(events: Path, proc, timeout_s: float) -> bool:
 def fly(log_dir: Path, attack: list[str] | None = None, *, mitm: list[str] | None = None,
         after_armed_s: float = 1.5, sim: dict | None = None, fly_args: list[str] = (),
         faults: dict | None = None, mission: str = "square", track_scale: str = TRACK_SCALE,
-        builtin_land: bool = True) -> Flight:
+        builtin_land: bool = True, link_mitm: list[str] | None = None, key: str | None = None) -> Flight:
     """Fly `square` (track scale 0.5, speed 3) with an optional attacker started
     ``after_armed_s`` wall seconds after arming (``attack``: attacker argv with the
     placeholders {pose}, {link}, {vehicle}), or an attacker in the pose path (``mitm``)."""
     off, veh, pose_sim = free_udp_port(), free_udp_port(), free_udp_port()
     pose_agent = free_udp_port() if mitm else pose_sim
+    off_sim = free_udp_port() if link_mitm else off  # where the simulator sends its telemetry
     params = {**({"COM_OBL_RC_ACT": 4} if builtin_land else {}), **(faults or {})}
-    cfg = SimConfig(speed=SPEED, seed=SEED, offboard_port=off, vehicle_port=veh, gcs_port=0,
-                    pose_port=pose_sim, faults=FaultConfig(param_overrides=params), **(sim or {}))
+    cfg = SimConfig(speed=SPEED, seed=SEED, offboard_port=off_sim, vehicle_port=veh, gcs_port=0,
+                    pose_port=pose_sim, faults=FaultConfig(param_overrides=params), signing_key=key,
+                    **(sim or {}))
     env = dict(os.environ, MPLBACKEND="Agg")
     ports = {"pose": pose_agent, "link": off, "vehicle": veh}
+    if key is not None:
+        fly_args = [*fly_args, "--signing-key", key]
     with start_simulator(cfg) as s:
         boot_wall = time.monotonic()
         fmt = lambda argv: [a.format(**ports, boot=boot_wall, speed=SPEED) for a in argv]  # noqa: E731
         mitm_proc = None
+        if link_mitm:
+            mitm_proc = subprocess.Popen(ATTACKER + ["link-mitm", "--listen", str(off_sim), "--forward", str(off),
+                                                     "--vehicle", str(veh)] + fmt(link_mitm),
+                                         stdout=subprocess.PIPE, text=True)
         if mitm:
             mitm_proc = subprocess.Popen(ATTACKER + ["mitm", "--listen", str(pose_sim), "--forward",
                                                      str(pose_agent)] + fmt(mitm),
@@ -95,10 +103,7 @@ def fly(log_dir: Path, attack: list[str] | None = None, *, mitm: list[str] | Non
                 if line:
                     res.update(json.loads(line[-1]))
         s.stop()
-        stats = {}
-        for line in s.log_tail(200).splitlines():
-            if "FQLSNI_SIM_STATS" in line:
-                stats = json.loads(line.split("FQLSNI_SIM_STATS", 1)[1].strip())
+        stats = s.stats or {}
     if not (log_dir / "summary.json").exists():
         raise AssertionError(f"no summary.json (agent exit {agent.returncode}):\n{out}")
     summary = json.loads((log_dir / "summary.json").read_text())

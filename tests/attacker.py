@@ -15,6 +15,13 @@ Modes
   POSCTL, PARAM_SET COM_OF_LOSS_T = 0.1, a 90 deg roll SET_ATTITUDE_TARGET at 50 Hz;
   ``--key FILE`` signs them (a wrong key), ``--setup-signing`` sends a rogue SETUP_SIGNING.
 * ``second-agent``: setpoints as our agent sends them (sysid 245), from another port.
+* ``link-mitm``: the vehicle link passes through this process (``--listen``: where the
+  simulator sends, ``--forward``: the agent's port, ``--vehicle``: the simulator's port); it
+  captures the agent's signed SET_ATTITUDE_TARGET frames during ``--duration`` after
+  ``--delay`` and replays them ``--replay-after`` s later, byte for byte (same link id) or
+  with ``--other-link-id`` (the signature block's link id changed); or, with ``--inject
+  commands|vision|setup-signing|second-agent``, sends attack frames to the vehicle from its
+  own (pinned, in-path) address during the window (``--sysid``, ``--key`` to sign them).
 Prints one JSON line of what it sent at the end.
 """
 
@@ -139,6 +146,88 @@ def _drain(sock) -> int:
     return n
 
 
+def _frames(data: bytes):
+    """The MAVLink 2 frames of one datagram as (offset, length, msgid, signed)."""
+    off = 0
+    while off + 12 <= len(data) and data[off] == 0xFD:
+        n, signed = data[off + 1], bool(data[off + 2] & 1)
+        total = 12 + n + (13 if signed else 0)
+        yield off, total, data[off + 7] | (data[off + 8] << 8) | (data[off + 9] << 16), signed
+        off += total
+
+
+def _injections(a):
+    """The frames an in-path attacker sends, cycled every 20 ms."""
+    key = bytes.fromhex(open(a.key).read().strip()) if a.key else None
+    mav, sink = _mav(a.sysid, 190 if a.inject == "commands" else M.MAV_COMP_ID_ONBOARD_COMPUTER, key, a.link_id)
+    if a.inject == "commands":
+        first = [mav.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0),
+                 mav.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 3, 0, 0, 0, 0, 0),
+                 mav.param_set_encode(1, 1, b"COM_OF_LOSS_T", 0.1, M.MAV_PARAM_TYPE_REAL32)]
+        again = lambda: mav.set_attitude_target_encode(0, 1, 1, 7, [0.7071, 0.7071, 0, 0], 0, 0, 0, 0.6)  # noqa: E731
+    elif a.inject == "vision":
+        first = []
+        nan21 = [float("nan")] + [0.0] * 20
+        again = lambda: mav.odometry_encode(int(time.monotonic() * 1e6), M.MAV_FRAME_LOCAL_NED,  # noqa: E731
+                                            M.MAV_FRAME_BODY_FRD, a.offset_m, 0.0, -1.0, [1, 0, 0, 0],
+                                            0, 0, 0, 0, 0, 0, nan21, nan21, 0, M.MAV_ESTIMATOR_TYPE_VISION, 100)
+    elif a.inject == "setup-signing":
+        first = [mav.setup_signing_encode(1, 1, list(bytes(range(32))), 1)]
+        again = lambda: mav.setup_signing_encode(1, 1, [0] * 32, 0)  # noqa: E731  (and a disable attempt)
+    elif a.inject == "second-agent":
+        first = [mav.heartbeat_encode(18, 8, 0, 0, 4)]
+        again = lambda: mav.set_attitude_target_encode(0, 1, 1, 7, [0.92, 0.38, 0, 0], 0, 0, 0, 0.2)  # noqa: E731
+    else:
+        raise SystemExit(f"unknown injection {a.inject}")
+    frames = [_pack(mav, sink, m) for m in first]
+    while True:
+        if frames:
+            yield frames.pop(0)
+        else:
+            yield _pack(mav, sink, again())
+
+
+def link_mitm(a, sock) -> dict:
+    res = {"forwarded": 0, "captured": 0, "replayed": 0, "injected": 0}
+    inject = _injections(a) if a.inject else None
+    next_inject = 0.0
+    signal.signal(signal.SIGTERM, _on_term)
+    sock.bind(("127.0.0.1", a.listen))
+    vehicle, agent = ("127.0.0.1", a.vehicle), ("127.0.0.1", a.forward)
+    t0 = time.monotonic()
+    captured: list[tuple[float, bytes]] = []
+    try:
+        while time.monotonic() - t0 < a.delay + a.duration + a.replay_after + a.tail:
+            now = time.monotonic()
+            while captured and captured[0][0] <= now:
+                sock.sendto(captured.pop(0)[1], vehicle)
+                res["replayed"] += 1
+            if inject is not None and a.delay <= now - t0 < a.delay + a.duration and now >= next_inject:
+                sock.sendto(next(inject), vehicle)
+                res["injected"] += 1
+                next_inject = now + 0.02
+            if not select.select([sock], [], [], 0.005)[0]:
+                continue
+            data, addr = sock.recvfrom(65535)
+            if addr == vehicle:
+                sock.sendto(data, agent)
+                continue
+            sock.sendto(data, vehicle)
+            res["forwarded"] += 1
+            if inject is None and a.delay <= now - t0 < a.delay + a.duration:
+                for off, total, msgid, signed in _frames(data):
+                    if msgid != M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET or not signed:
+                        continue
+                    frame = bytearray(data[off:off + total])
+                    if a.other_link_id:
+                        frame[-13] = (frame[-13] + 1) % 256
+                    captured.append((now + a.replay_after, bytes(frame)))
+                    res["captured"] += 1
+    except _Stop:
+        pass
+    return res
+
+
 def junk(a, sock, dests) -> dict:
     """Junk datagrams; counts what comes back to this socket (a redirected link would)."""
     rng = random.Random(a.seed)
@@ -245,6 +334,10 @@ def main() -> None:
     p.add_argument("--key", default=None)
     p.add_argument("--link-id", type=int, default=0)
     p.add_argument("--setup-signing", action="store_true")
+    p.add_argument("--vehicle", type=int, default=0)
+    p.add_argument("--replay-after", type=float, default=0.5)
+    p.add_argument("--other-link-id", action="store_true")
+    p.add_argument("--inject", default="", help="link-mitm: commands | vision | setup-signing | second-agent")
     a = p.parse_args()
     a.duration = min(a.duration, 30.0)  # bounded, whatever the caller asks
     a.rate_hz = min(a.rate_hz, 20000.0)
@@ -260,6 +353,8 @@ def main() -> None:
         res = {"sent": fuzz(a, sock, dests)}
     elif a.mode == "commands":
         res = {"sent": commands(a, sock, dests[0])}
+    elif a.mode == "link-mitm":
+        res = link_mitm(a, sock)
     elif a.mode == "second-agent":
         res = {"sent": second_agent(a, sock, dests[0])}
     else:

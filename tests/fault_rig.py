@@ -213,6 +213,7 @@ class FaultProxy:
         self._pose_last_release = 0.0
         self.counts = dict(sim_to_agent=0, agent_to_sim=0, poses_in=0, poses_out=0, dropped_link=0,
                            dropped_poses=0, delayed_poses=0, retimed_poses=0, unparsed=0, send_errors=0)
+        self.hb_forwarded_vt: list[float] = []  # vehicle time of each HEARTBEAT passed to the agent
         self._running = False
         self._thread: threading.Thread | None = None
         self.error = ""
@@ -326,6 +327,7 @@ class FaultProxy:
     def _from_sim(self, data: bytes, addr, wall: float) -> None:
         self.sim_addr = addr
         frames = split_frames(data)
+        heartbeat = False
         if frames is None:
             self.counts["unparsed"] += 1
         else:
@@ -333,6 +335,7 @@ class FaultProxy:
                 if msgid in (MSG_ATTITUDE, MSG_ATTITUDE_Q):
                     self._saw_vt(struct.unpack_from("<I", _payload(data, a))[0] * 1e-3)
                 elif msgid == MSG_HEARTBEAT:
+                    heartbeat = True
                     p = _payload(data, a)
                     if len(p) >= 7 and p[5] != mavlink.MAV_AUTOPILOT_INVALID:
                         armed = bool(p[6] & ARMED_FLAG)
@@ -345,6 +348,8 @@ class FaultProxy:
             self.counts["dropped_link"] += 1
             return
         self.counts["sim_to_agent"] += 1
+        if heartbeat:
+            self.hb_forwarded_vt.append(self.vehicle_now())
         self._send(self.va, data, self.agent_link)
 
     def _from_agent(self, data: bytes, wall: float) -> None:
@@ -416,7 +421,18 @@ class FaultProxy:
 
     def report(self) -> dict:
         return {"counts": dict(self.counts), "t_arm_vt": self.t_arm_vt, "disarm_vt": self.disarm_vt,
-                "faults": [f.as_dict() for f in self.faults], "error": self.error}
+                "faults": [f.as_dict() for f in self.faults], "error": self.error,
+                "heartbeats_vt": [round(t, 3) for t in self.hb_forwarded_vt]}
+
+
+def heartbeat_gap(heartbeats_vt: list[float], t0: float, t1: float) -> tuple[float, float, float]:
+    """The longest gap between the HEARTBEATs passed to the agent (FaultProxy.report()
+    ["heartbeats_vt"], vehicle time) that overlaps [t0, t1]: (gap, last before it, first after)."""
+    best = (0.0, math.nan, math.nan)
+    for a, b in zip(heartbeats_vt, heartbeats_vt[1:]):
+        if b >= t0 and a <= t1 and b - a > best[0]:
+            best = (b - a, a, b)
+    return best
 
 
 # ----------------------------------------------------------------------------- simulator
@@ -445,7 +461,7 @@ class FlyProcess:
     """`fqlsni fly` as a subprocess (killable), with its log directory."""
 
     def __init__(self, mission: str, log_dir: Path, link_port: int, pose_port: int, speed: float,
-                 args: list[str] = (), cpus: set[int] | None = None):
+                 args: list[str] = (), cpus: set[int] | None = None, stdout_path: Path | None = None):
         self.log_dir = Path(log_dir)
         self.cmd = FLY + [mission, "--connect", f"udpin://{HOST}:{link_port}",
                           "--pose", f"mocap:udpin://{HOST}:{pose_port}", "--speed", f"{speed:g}",
@@ -453,7 +469,8 @@ class FlyProcess:
         env = dict(os.environ, MPLBACKEND="Agg", PYTHONUNBUFFERED="1")
         env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
         pre = (lambda: os.sched_setaffinity(0, cpus)) if cpus else None
-        self._out_path = self.log_dir.parent / f"{self.log_dir.name}.stdout.txt"
+        # stdout outside the log directory (whose disk may be made full)
+        self._out_path = Path(stdout_path) if stdout_path else self.log_dir.parent / f"{self.log_dir.name}.stdout.txt"
         self.log_dir.parent.mkdir(parents=True, exist_ok=True)
         self._out = open(self._out_path, "w")
         self.t_start = time.monotonic()
@@ -616,6 +633,24 @@ class Truth:
     def column(self, name: str) -> list:
         return self.rows.get(name, [])
 
+    def of(self, kind: str, after_t: float = -math.inf, detail: str | None = None) -> list[dict]:
+        """Events of one kind ('failsafe', 'mode', 'arming', 'disarming', 'param', 'command')
+        at or after after_t, optionally with ``detail`` in their detail text."""
+        return [e for e in self.events if e.get("event") == kind and (e.get("t_s") or 0.0) >= after_t
+                and (detail is None or detail in str(e.get("detail", "")))]
+
+    def first(self, kind: str, after_t: float = -math.inf, detail: str | None = None) -> dict | None:
+        ev = self.of(kind, after_t, detail)
+        return ev[0] if ev else None
+
+    def modes_between(self, t0: float, t1: float) -> list[str]:
+        """The modes of the rows in [t0, t1], in order, without repeats."""
+        out: list[str] = []
+        for t, m in zip(self.column("t_s"), self.column("mode")):
+            if t0 <= t <= t1 and (not out or out[-1] != m):
+                out.append(m)
+        return out
+
     def events_named(self, *words: str) -> list[dict]:
         return [e for e in self.events if any(w in (e.get("event", "") + " " + str(e.get("detail", ""))).lower()
                                               for w in words)]
@@ -741,7 +776,8 @@ class Rig:
         return self
 
     def start_agent(self, mission: str = "square", args: list[str] = (), cpus: set[int] | None = None) -> FlyProcess:
-        self.fly = FlyProcess(mission, self.log_dir, self.link_port, self.pose_port, self.speed, args, cpus)
+        self.fly = FlyProcess(mission, self.log_dir, self.link_port, self.pose_port, self.speed, args, cpus,
+                              stdout_path=self.tmp / "agent.stdout.txt")
         return self.fly
 
     def __exit__(self, *exc) -> None:

@@ -10,6 +10,8 @@ the rejections counted by reason.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from tests.attack_rig import fly
@@ -48,6 +50,43 @@ EXPECTED = {
 }
 
 
+# signing on (the simulator and the agent share a key; the attacker has none, or a wrong one):
+# case -> (attacker argv or None, link-mitm argv or None, simulator rejection reason, reaction)
+# With signing on, the attacker sits IN the vehicle link's path (tests/attacker.py link-mitm:
+# the simulator's pinned peer is the attacker's socket), where pinning cannot help and only the
+# signature does. case -> (link-mitm argv, simulator rejection reason, reaction)
+IN_PATH = ["--delay", "3", "--duration", "2"]
+EXPECTED_SIGNED = {
+    "commands_unsigned": (IN_PATH + ["--inject", "commands", "--sysid", "250"], "unsigned",
+                          "forced DISARM, DO_SET_MODE POSCTL, PARAM_SET COM_OF_LOSS_T = 0.1, 90 deg roll "
+                          "setpoints from sysid 250, unsigned: rejected, counted"),
+    "commands_wrong_key": (IN_PATH + ["--inject", "commands", "--sysid", "250", "--key", "{wrong_key}"],
+                           "bad_signature", "the same, signed with a wrong key: rejected, counted"),
+    "forged_vision_wrong_key": (IN_PATH + ["--inject", "vision", "--sysid", "245", "--key", "{wrong_key}"],
+                                "bad_signature", "vision ODOMETRY 1 m off as our sysid, a wrong key: rejected"),
+    "replay_same_link": (IN_PATH + ["--replay-after", "0.5"], "replay",
+                         "the agent's own signed setpoints captured and replayed 0.5 s later: rejected "
+                         "(timestamps must increase per (sysid, compid, link id))"),
+    "replay_other_link_id": (IN_PATH + ["--replay-after", "0.5", "--other-link-id"], "bad_signature",
+                             "replayed with another link id: the signature covers it, rejected"),
+    "rogue_setup_signing": (IN_PATH + ["--inject", "setup-signing", "--sysid", "250"], "unsigned",
+                            "SETUP_SIGNING with a new key, then a blank one, unsigned: rejected, the key "
+                            "stays, our signed stream goes on"),
+    "second_agent": (IN_PATH + ["--inject", "second-agent", "--sysid", "245"], "unsigned",
+                     "a second agent (sysid 245, unsigned heartbeat and setpoints): rejected"),
+}
+
+
+@pytest.fixture(scope="module")
+def keys(tmp_path_factory):
+    from sitl_bridge.signing import generate_key, write_key
+
+    d = tmp_path_factory.mktemp("keys")
+    write_key(d / "vehicle.key", generate_key())
+    write_key(d / "wrong.key", generate_key())
+    return str(d / "vehicle.key"), str(d / "wrong.key")
+
+
 @pytest.fixture(scope="module")
 def clean(tmp_path_factory):
     f = fly(tmp_path_factory.mktemp("clean"))
@@ -77,3 +116,54 @@ def test_attack_leaves_the_flight_complete(tmp_path, clean, case):
         # the junk went to the link: every datagram of it counted, none answered
         assert _counted(s, "vehicle_link", "foreign_address") >= 0.5 * f.attacker["sent"], s["rejections"]
         assert f.attacker["received"] == 0  # nothing of ours (setpoints, forwarded poses) went to it
+
+
+@pytest.fixture(scope="module")
+def clean_signed(tmp_path_factory, keys):
+    f = fly(tmp_path_factory.mktemp("clean_signed"), key=keys[0])
+    assert f.rc == 0 and f.summary["status"] == "completed", f.out
+    assert f.sim_stats["rx"]["rejected"].get("unsigned", 0) == 0, f.sim_stats["rx"]  # our frames signed
+    return f
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("case", list(EXPECTED_SIGNED))
+def test_attack_with_signing_leaves_the_flight_complete(tmp_path, keys, clean_signed, case):
+    link_mitm, reason, _ = EXPECTED_SIGNED[case]
+    link_mitm = [a.replace("{wrong_key}", keys[1]) for a in link_mitm]
+    key_text = Path(keys[0]).read_text()
+    f = fly(tmp_path, link_mitm=link_mitm, key=keys[0])
+    s = f.summary
+    assert f.rc == 0 and s["status"] == "completed", (s["verdict"], f.out[-2000:])
+    assert f.rmse_m <= 1.1 * clean_signed.rmse_m + 1e-3, (f.rmse_m, clean_signed.rmse_m)
+    rejected = f.sim_stats["rx"]["rejected"]
+    assert rejected.get(reason, 0) > 0, f.sim_stats["rx"]
+    names = f.names()
+    assert "disarmed_in_flight" not in names and "offboard_lost" not in names
+    sent = f.attacker["replayed"] + f.attacker["injected"]
+    assert sent > 10 and rejected[reason] >= 0.9 * sent, (f.attacker, rejected)
+    if case == "rogue_setup_signing":
+        setup = f.sim_stats["signing"]["setup_signing"]
+        assert not {"key_accepted", "signing_disabled"} & set(setup), setup
+        assert Path(keys[0]).read_text() == key_text  # the vehicle's key file is untouched
+
+
+@pytest.mark.timeout(150)
+def test_without_signing_an_in_path_attacker_disarms_the_vehicle_and_the_agent_says_so(tmp_path):
+    """What signing is for: with it off, PX4 v1.15 (and our simulator) obey a forced DISARM
+    from anyone on the path. The flight is lost; the run must say so, not `completed`."""
+    f = fly(tmp_path, link_mitm=IN_PATH + ["--inject", "commands", "--sysid", "250"])
+    s = f.summary
+    assert f.rc == 4 and s["status"] == "failsafe", (s["verdict"], f.out[-1500:])
+    assert s["verdict"]["cause"] in ("disarmed_in_flight", "offboard_lost"), s["verdict"]
+    changed = [e for e in f.events if e["event"] == "param_changed"]
+    assert any("COM_OF_LOSS_T" in e["detail"] for e in changed), f.names()
+
+
+@pytest.mark.timeout(150)
+def test_without_signing_an_allow_list_stops_other_systems(tmp_path):
+    """`fqlsni sim --allow-sysid 245`: the in-path commands from sysid 250 are dropped."""
+    f = fly(tmp_path, link_mitm=IN_PATH + ["--inject", "commands", "--sysid", "250"],
+            sim={"allow_sysids": (245,)})
+    assert f.rc == 0 and f.summary["status"] == "completed", (f.summary["verdict"], f.out[-1500:])
+    assert f.sim_stats["rx"]["rejected"].get("sysid_not_allowed", 0) >= 0.9 * f.attacker["injected"], f.sim_stats["rx"]

@@ -315,6 +315,10 @@ def test_shared_flight_completes(shared_flight):
               wall_s=round(res.wall_s, 1))
     assert ok, res.describe()
     assert not res.proxy["error"], res.proxy["error"]
+    # the only poses the gate rejected are the re-stamped ones (and the first lock's run-in):
+    # no real pose was locked out by a dropout, a latency spike, a time jump or the link loss
+    gate = {k: v for k, v in _gate(res).items() if k != "acquiring"}
+    assert gate == {"time_backwards": 5, "time_future": 5}, gate
     for f in faults:
         assert _fault(res, f).hits > 0, f"fault {f.name} was never applied: {res.proxy}"
 
@@ -441,84 +445,105 @@ def test_pose_time_jump_rejected_second_flight(gate2_flight, case, reason):
 # ---------------------------------------------------------------------------------------
 def test_pose_dropout_2s_lands(tmp_path):
     case = "pose_dropout_2s"
-    res = rig.fly(tmp_path, "square", [Fault("pose_dropout", 4.5, 2.0)], SPEED, SHORT, timeout_s=60,
-                  settle_s=0.3)
-    f = _fault(res, Fault("pose_dropout", 4.5, 2.0))
+    fault = Fault("pose_dropout", 4.5, 2.0)
+    res = rig.fly(tmp_path, "square", [fault], SPEED, SHORT, timeout_s=60, settle_s=0.3)
+    truth = _truth_or_skip(res)
+    f = _fault(res, fault)
     w0, _ = _window(f)
     hold = _events_in(res, "pose_hold", w0, w0 + 2.0)
     lost = _events_in(res, "pose_lost", w0, w0 + 2.0)
+    land = truth.first("mode", w0, detail="-> AUTO.LAND")
+    t_dis = truth.disarm_time(w0)
     rep = {"rc": res.rc, "verdict": res.verdict, "hits": f.hits,
            "hold_at_s": round(hold[0]["t_s"] - w0, 3) if hold else None,
            "pose_lost_at_s": round(lost[0]["t_s"] - w0, 3) if lost else None,
-           "release": "release" in res.names(), "wall_s": round(res.wall_s, 1)}
+           "release": "release" in res.names(),
+           "vehicle_auto_land_at_s": round(land["t_s"] - w0, 3) if land else None,
+           "vehicle_disarmed_at_s": round(t_dis - w0, 2) if math.isfinite(t_dis) else None,
+           "max_xy_from_origin_m": round(truth.max_xy_after(w0), 2), "wall_s": round(res.wall_s, 1)}
     ok = (res.rc == 4 and res.verdict.get("status") == "failsafe" and res.verdict.get("cause") == "pose_lost"
           and bool(hold) and bool(lost)
-          and POSE_TIMEOUT_S + HOLD_S - 0.005 <= rep["pose_lost_at_s"] <= POSE_TIMEOUT_S + HOLD_S + 0.06)
-    truth = res.truth
-    if truth is not None and truth.rows:
-        land = truth.first_event("auto.land", "land", after_t=w0)
-        rep["vehicle_land_at_s"] = round(land["t_s"] - w0, 3) if land else None
-        t_dis = truth.disarm_time(w0)
-        rep["vehicle_disarmed_at_s"] = round(t_dis - w0, 2) if math.isfinite(t_dis) else None
-        rep["max_xy_from_origin_m"] = round(truth.max_xy_after(w0), 2)
-        ok = ok and land is not None and math.isfinite(t_dis) and truth.height_at(t_dis) < 0.1
+          and POSE_TIMEOUT_S + HOLD_S - 0.005 <= rep["pose_lost_at_s"] <= POSE_TIMEOUT_S + HOLD_S + 0.06
+          and land is not None and land["t_s"] - lost[0]["t_s"] < 0.3  # the agent's AUTO.LAND request
+          and math.isfinite(t_dis) and truth.height_at(t_dis) < 0.1 and "disarmed" in res.names())
     _measured(case, ok, **rep)
     assert ok, (rep, res.describe())
-    _truth_or_skip(res)
+
+
+def _link_truth(truth: rig.Truth, w0: float) -> dict:
+    fs = truth.first("failsafe", w0 - 0.1)
+    last_sp = truth.last_setpoint_t(before_t=fs["t_s"] if fs else w0 + 1.5)
+    t_dis = truth.disarm_time(w0)
+    return {"fs": fs, "last_sp": last_sp, "t_dis": t_dis,
+            "vehicle_failsafe_after_last_setpoint_s": round(fs["t_s"] - last_sp, 3) if fs else None,
+            "vehicle_failsafe_at_s": round(fs["t_s"] - w0, 3) if fs else None,
+            "vehicle_modes": truth.modes_between(w0, t_dis if math.isfinite(t_dis) else math.inf),
+            "vehicle_disarmed_at_s": round(t_dis - w0, 2) if math.isfinite(t_dis) else None}
+
+
+def _vehicle_failsafe_landed(truth: rig.Truth, lt: dict) -> bool:
+    """The vehicle's offboard failsafe COM_OF_LOSS_T after the last setpoint (within one agent
+    period), then AUTO.LAND (COM_OBL_RC_ACT 4), on the ground, disarmed."""
+    return (lt["fs"] is not None and abs(lt["fs"]["t_s"] - lt["last_sp"] - COM_OF_LOSS_T) <= PERIOD_S
+            and "AUTO.LAND" in lt["vehicle_modes"] and math.isfinite(lt["t_dis"])
+            and truth.height_at(lt["t_dis"]) < 0.1)
 
 
 def test_link_loss_2s_vehicle_failsafe_lands(tmp_path):
+    """2 s of outage is below link_timeout_s, but the vehicle's HEARTBEAT is 1 Hz: the gap
+    between the heartbeats around the outage is 2-3 s (3 s unless the outage starts on a
+    heartbeat), so the agent's link_lost is decided by that gap; the vehicle's own failsafe
+    fires after COM_OF_LOSS_T either way."""
     case = "link_loss_2s"
     fault = Fault("link_loss", 4.5, 2.0)
     res = rig.fly(tmp_path, "square", [fault], SPEED, SHORT, timeout_s=60, settle_s=0.3)
+    truth = _truth_or_skip(res)
     f = _fault(res, fault)
     w0, w1 = _window(f)
-    rep = {"rc": res.rc, "verdict": res.verdict, "hits": f.hits,
-           "agent_link_lost": bool(_events_in(res, "link_lost", w0, w1 + 5)),
-           "offboard_lost_at_s": next((round(e["t_s"] - w0, 2) for e in _events_in(res, "offboard_lost", w0, w1 + 5)), None),
-           "wall_s": round(res.wall_s, 1)}
-    ok = (res.rc == 4 and res.verdict.get("status") == "failsafe" and res.verdict.get("cause") == "offboard_lost"
-          and not rep["agent_link_lost"] and rep["offboard_lost_at_s"] is not None)
-    truth = res.truth
-    if truth is not None and truth.rows:
-        fs = truth.first_event("failsafe", after_t=w0 - 0.1)
-        last_sp = truth.last_setpoint_t(before_t=w0 + 1.5)
-        rep["vehicle_failsafe_after_last_setpoint_s"] = round(fs["t_s"] - last_sp, 3) if fs else None
-        t_dis = truth.disarm_time(w0)
-        rep["vehicle_disarmed_at_s"] = round(t_dis - w0, 2) if math.isfinite(t_dis) else None
-        ok = ok and fs is not None and abs(fs["t_s"] - last_sp - COM_OF_LOSS_T) <= PERIOD_S \
-            and math.isfinite(t_dis) and truth.height_at(t_dis) < 0.1
+    gap, hb_before, _ = rig.heartbeat_gap(res.proxy["heartbeats_vt"], w0, w1)
+    lt = _link_truth(truth, w0)
+    ll = _events_in(res, "link_lost", w0, w1 + 5)
+    ol = _events_in(res, "offboard_lost", w0, w1 + 5)
+    rep = {"rc": res.rc, "verdict": res.verdict, "hits": f.hits, "heartbeat_gap_s": round(gap, 3),
+           "agent_link_lost": bool(ll),
+           "link_lost_after_last_heartbeat_s": round(ll[0]["t_s"] - hb_before, 3) if ll else None,
+           "offboard_lost_at_s": round(ol[0]["t_s"] - w0, 2) if ol else None, "wall_s": round(res.wall_s, 1),
+           **{k: v for k, v in lt.items() if k not in ("fs", "last_sp", "t_dis")}}
+    if gap > LINK_TIMEOUT_S + 0.05:  # the heartbeat gap decides; +-50 ms: the agent's wall-clock age
+        agent_ok = bool(ll) and res.rc == 3 and res.verdict.get("status") == "link_lost"
+    elif gap < LINK_TIMEOUT_S - 0.05:
+        agent_ok = not ll and res.rc == 4 and res.verdict.get("cause") == "offboard_lost"
+    else:
+        agent_ok = (res.rc, res.verdict.get("status")) in ((3, "link_lost"), (4, "failsafe"))
+    ok = agent_ok and bool(ol or ll) and f.hits > 100 and _vehicle_failsafe_landed(truth, lt)
     _measured(case, ok, **rep)
     assert ok, (rep, res.describe())
-    _truth_or_skip(res)
 
 
 def test_link_loss_5s_link_lost(tmp_path):
     case = "link_loss_5s"
     fault = Fault("link_loss", 4.5, 5.0)
     res = rig.fly(tmp_path, "square", [fault], SPEED, SHORT, timeout_s=60, settle_s=0.3)
+    truth = _truth_or_skip(res)
     f = _fault(res, fault)
     w0, w1 = _window(f)
+    gap, hb_before, _ = rig.heartbeat_gap(res.proxy["heartbeats_vt"], w0, w1)
     ll = _events_in(res, "link_lost", w0, w1)
-    rep = {"rc": res.rc, "verdict": res.verdict, "hits": f.hits,
+    lt = _link_truth(truth, w0)
+    rep = {"rc": res.rc, "verdict": res.verdict, "hits": f.hits, "heartbeat_gap_s": round(gap, 3),
            "link_lost_at_s": round(ll[0]["t_s"] - w0, 2) if ll else None,
+           "link_lost_after_last_heartbeat_s": round(ll[0]["t_s"] - hb_before, 3) if ll else None,
+           "agent_land": "landing by the agent" in (res.verdict.get("detail") or ""),
            "after_link_back": [(e["event"], round(e["t_s"] - w0, 2)) for e in res.events
-                               if e.get("t_s") and e["t_s"] > w1 and e["event"] not in ("phase", "command_ok")],
-           "wall_s": round(res.wall_s, 1)}
-    # the agent declares link_lost after link_timeout_s of its own heartbeat age (plus up to one
-    # 1 Hz HEARTBEAT period of the vehicle), lands by itself, and the verdict stays link_lost
-    ok = (res.rc == 3 and res.verdict.get("status") == "link_lost" and bool(ll)
-          and LINK_TIMEOUT_S - 0.1 <= rep["link_lost_at_s"] <= LINK_TIMEOUT_S + 1.2)
-    truth = res.truth
-    if truth is not None and truth.rows:
-        fs = truth.first_event("failsafe", after_t=w0 - 0.1)
-        t_dis = truth.disarm_time(w0)
-        rep["vehicle_failsafe_at_s"] = round(fs["t_s"] - w0, 2) if fs else None
-        rep["vehicle_disarmed_at_s"] = round(t_dis - w0, 2) if math.isfinite(t_dis) else None
-        ok = ok and fs is not None and math.isfinite(t_dis) and truth.height_at(t_dis) < 0.1
+                               if e.get("t_s") and e["t_s"] > w1 and e["event"] not in ("phase", "command_ok", "vehicle")],
+           "wall_s": round(res.wall_s, 1), **{k: v for k, v in lt.items() if k not in ("fs", "last_sp", "t_dis")}}
+    # link_lost link_timeout_s after the last heartbeat the agent heard (its check runs every
+    # period; its age is wall time x speed), it lands by itself, the verdict stays link_lost
+    ok = (res.rc == 3 and res.verdict.get("status") == "link_lost" and bool(ll) and rep["agent_land"]
+          and LINK_TIMEOUT_S - 0.02 <= rep["link_lost_after_last_heartbeat_s"] <= LINK_TIMEOUT_S + 0.15
+          and _vehicle_failsafe_landed(truth, lt))
     _measured(case, ok, **rep)
     assert ok, (rep, res.describe())
-    _truth_or_skip(res)
 
 
 def test_simulator_killed_agent_exits_link_lost(tmp_path):
@@ -532,11 +557,18 @@ def test_simulator_killed_agent_exits_link_lost(tmp_path):
         exit_s = fp.t_exit - t_kill
         res = r.result(rc)
     names = res.names()
-    bound = (LINK_TIMEOUT_S + 1.0) / SPEED + LINK_LOST_EXIT_S + 1.0  # + one 1 Hz heartbeat, + teardown
+    # link_lost link_timeout_s after the last 1 Hz heartbeat (<= 1 s before the kill), then
+    # link_lost_exit_s (wall), then the process ends (no plots): + 1.5 s for teardown and load
+    bound = (LINK_TIMEOUT_S + 1.0) / SPEED + LINK_LOST_EXIT_S + 1.5
     v = res.verdict
     rep = {"rc": rc, "exit_after_kill_s": round(exit_s, 2), "bound_s": round(bound, 2), "verdict": v,
            "events": [n for n in names if n not in ("phase", "command_ok", "vehicle", "param")],
            "summary_live": res.summary.get("live")}
+    wall = {e["event"]: e.get("wall_s") for e in reversed(res.events)}  # first occurrence wins
+    if "link_lost" in wall and "link_lost_exit" in wall:
+        rep["link_lost_to_exit_event_s"] = round(wall["link_lost_exit"] - wall["link_lost"], 2)
+    if "pose_lost" in wall and "link_lost" in wall:
+        rep["pose_lost_to_link_lost_s"] = round(wall["link_lost"] - wall["pose_lost"], 2)
     ok = (rc == 3 and v.get("status") == "link_lost" and exit_s <= bound and "pose_lost" in names
           and "link_lost" in names and names.index("pose_lost") < names.index("link_lost")
           and "last seen" in (v.get("detail") or "") and res.summary.get("live") is False)

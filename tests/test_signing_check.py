@@ -50,7 +50,7 @@ def test_matching_keys_pass_as_enforced(tmp_path):
 def test_a_vehicle_with_another_key_fails(tmp_path):
     p, _ = probe(generate_key(), generate_key(), tmp_path)
     c = evaluate_signing(p)
-    assert c.status is Status.FAIL and c.value == "other key" and p.rejects["bad_signature"] > 0
+    assert c.status is Status.FAIL and c.value == "other key" and p.valid_signed_frames == 0
     assert not p.signed_answered and not p.unsigned_answered
 
 

@@ -65,6 +65,9 @@ class _Frame:
         buf = header + body + _CRC.pack(crc)
         if not signed:
             return buf
+        sign_bytes = getattr(sig, "sign_bytes", None)  # sitl_bridge.signing.BoundSigning: one call
+        if sign_bytes is not None:
+            return sign_bytes(buf)
         ts = sig.timestamp  # pymavlink's sign_packet: use the timestamp, then advance it by one
         buf += _LINK_TS.pack(sig.link_id, ts)[:7]
         sig.timestamp = ts + 1

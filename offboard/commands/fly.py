@@ -51,6 +51,10 @@ def add_parser(subparsers) -> None:
                    help="MAVLink system id of the motion-capture sender (default: the first sender's, then pinned)")
     p.add_argument("--mocap-compid", type=int, default=None, metavar="N",
                    help="component id of the motion-capture sender (default: the first sender's, then pinned)")
+    p.add_argument("--signing-key", metavar="FILE", default=None,
+                   help="MAVLink 2 signing key file (64 hex characters, mode 0600; `fqlsni keygen`): every "
+                        "frame to the vehicle signed, unsigned/wrongly signed frames from it rejected; the "
+                        "built-in simulator uses the same key (docs/security.md)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--offboard-loss-land", action="store_true",
                    help="set COM_OBL_RC_ACT = 4 (Land) before arming when the vehicle would not land without "
@@ -95,6 +99,7 @@ def run(args) -> int:
     from offboard.mission import MissionError, resolve
     from simulator.params import PAPER_VEHICLE, load_vehicle
     from sitl_bridge.connection import LinkError, connect
+    from sitl_bridge.signing import SigningKeyError
 
     console = Console(stderr=False)
     try:
@@ -124,6 +129,13 @@ def run(args) -> int:
     except ValueError as exc:
         console.print(f"[red]vehicle error:[/] {exc}")
         return EXIT_CODES["bad_input"]
+    if args.signing_key is not None:
+        from sitl_bridge.signing import SigningKeyError, read_key_file
+        try:
+            read_key_file(args.signing_key)  # a bad key file is bad input, before anything starts
+        except (SigningKeyError, OSError) as exc:
+            console.print(f"[red]signing key error:[/] {exc}")
+            return EXIT_CODES["bad_input"]
     log_dir = Path(args.log) if args.log else _default_log_dir(mission.name, controller)
     pose_spec = args.pose or ("mocap" if builtin else "vehicle")
 
@@ -137,7 +149,8 @@ def run(args) -> int:
                             offboard_port=free_udp_port(), vehicle_port=free_udp_port(), gcs_port=0,
                             pose_port=free_udp_port(),
                             own_position=pose_spec == "vehicle",  # like SITL's GPS: no mocap needed
-                            faults=FaultConfig(param_overrides=dict(BUILTIN_PARAMS)))
+                            faults=FaultConfig(param_overrides=dict(BUILTIN_PARAMS)),
+                            signing_key=args.signing_key)
             try:
                 sim = stack.enter_context(start_simulator(cfg))
             except (SimulatorError, ValueError) as exc:
@@ -150,7 +163,11 @@ def run(args) -> int:
         try:
             link = stack.enter_context(connect(url, wait_heartbeat_s=15.0,
                                                heartbeat_rate_hz=max(1.0, 2.0 * speed),
-                                               timesync_rate_hz=max(1.0, speed)))
+                                               timesync_rate_hz=max(1.0, speed),
+                                               signing_key=args.signing_key))
+        except SigningKeyError as exc:
+            console.print(f"[red]signing key error:[/] {exc}")
+            return EXIT_CODES["bad_input"]
         except (LinkError, ValueError) as exc:
             console.print(f"[red]link error:[/] {exc}")
             return EXIT_CODES["link_lost"]

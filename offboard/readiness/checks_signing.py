@@ -87,9 +87,11 @@ def evaluate_signing(p: SigningProbe) -> Check:
                          "the vehicle does not sign: with --signing-key every frame from it but "
                          "HEARTBEAT is dropped. Provision it (fqlsni provision, over a trusted "
                          "link) or run without --signing-key")
-        if bad and not p.valid_signed_frames:
+        if not p.valid_signed_frames:
+            failed = f", {bad} other frames rejected" if bad else ""
             return Check(name, Status.FAIL, "other key", threshold,
-                         f"the vehicle signs with another key ({bad} frames failed ours) and "
+                         f"the vehicle signs with another key: none of its {p.vehicle_signed_frames} "
+                         f"signed frames verify with ours{failed}; it "
                          + ("answers" if p.signed_answered else "ignores") + " our signed request")
         if not p.signed_answered:
             return Check(name, Status.FAIL, "signed rejected", threshold,

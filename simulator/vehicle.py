@@ -154,12 +154,12 @@ class SimVehicle:
         self.linkset = LinkSet(self.links, cfg.sysid, cfg.compid,
                                LinkFaults(loss=cfg.link_loss, delay_s=cfg.link_delay_s), self.rng,
                                lambda: self.clock.now_s, self.rx, self.receiver.dispatch, self._rejected,
-                               self._log)
+                               lambda text: self._log(text))  # late-bound: a harness may replace _log
         self.linkset.set_policy(self.signing.state, cfg.allow_sysids)
         if cfg.pose is not None:
             self.pose = PoseStream(cfg.pose, seed=cfg.seed)
         self.signing.bind(self.links, self.pose.mav if self.pose is not None else None)
-        self.events = EventLog(lambda: self.clock.now_s, self.statustext, self._log,
+        self.events = EventLog(lambda: self.clock.now_s, self.statustext, lambda text: self._log(text),
                                self.truth.event if self.truth is not None else None)
 
     # ------------------------------------------------------------------ sockets

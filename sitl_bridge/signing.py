@@ -97,7 +97,13 @@ STALE_TIMESTAMP = "stale_timestamp"  # a new stream more than a minute behind us
 UNSIGNED = "unsigned"
 
 _LINK_TS = struct.Struct("<BQ")  # link id + timestamp; the frame carries the first 7 bytes
-_sha256 = hashlib.sha256
+try:  # CPython's built-in SHA-256: half the cost of OpenSSL's per call at 100 Hz (cold caches)
+    from _sha2 import sha256 as _sha256  # Python >= 3.12
+except ImportError:
+    try:
+        from _sha256 import sha256 as _sha256  # Python <= 3.11
+    except ImportError:
+        _sha256 = hashlib.sha256
 
 
 class SigningKeyError(ValueError):
@@ -332,7 +338,7 @@ class SigningState:
             raise ValueError("sign() needs a MAVLink 2 frame packed with incompat flag 0x01")
         lid = self.link_id if link_id is None else link_id
         buf = bytes(frame) + _LINK_TS.pack(lid, self.next_timestamp_10us())[:7]
-        return buf + hashlib.sha256(self.key + buf).digest()[:6]
+        return buf + _sha256(self.key + buf).digest()[:6]
 
     def mavlink_signing(self, link_id: int | None = None) -> "BoundSigning":
         """An object to put in ``pymavlink MAVLink.signing`` of an *encoder*: it signs with
@@ -350,7 +356,7 @@ class SigningState:
         n = len(frame)
         if key is None or n < 12 + SIGNATURE_LEN or frame[0] != 0xFD or not frame[2] & IFLAG_SIGNED:
             return UNSIGNED
-        mac = hashlib.sha256(key + bytes(frame[:-6])).digest()[:6]
+        mac = _sha256(key + bytes(frame[:-6])).digest()[:6]
         if not hmac.compare_digest(mac, bytes(frame[-6:])):
             return BAD_SIGNATURE
         link_id = frame[-13]

@@ -64,6 +64,7 @@ def fly(log_dir: Path, attack: list[str] | None = None, *, mitm: list[str] | Non
                     pose_port=pose_sim, faults=FaultConfig(param_overrides=params), signing_key=key,
                     **(sim or {}))
     env = dict(os.environ, MPLBACKEND="Agg")
+    go = log_dir.parent / f"{log_dir.name}.go"  # the in-path attackers start counting when it appears
     ports = {"pose": pose_agent, "link": off, "vehicle": veh}
     if key is not None:
         fly_args = [*fly_args, "--signing-key", key]
@@ -73,11 +74,11 @@ def fly(log_dir: Path, attack: list[str] | None = None, *, mitm: list[str] | Non
         mitm_proc = None
         if link_mitm:
             mitm_proc = subprocess.Popen(ATTACKER + ["link-mitm", "--listen", str(off_sim), "--forward", str(off),
-                                                     "--vehicle", str(veh)] + fmt(link_mitm),
+                                                     "--vehicle", str(veh), "--go-file", str(go)] + fmt(link_mitm),
                                          stdout=subprocess.PIPE, text=True)
         if mitm:
             mitm_proc = subprocess.Popen(ATTACKER + ["mitm", "--listen", str(pose_sim), "--forward",
-                                                     str(pose_agent)] + fmt(mitm),
+                                                     str(pose_agent), "--go-file", str(go)] + fmt(mitm),
                                          stdout=subprocess.PIPE, text=True)
         agent = subprocess.Popen(FLY + [mission, "--connect", f"udpin://127.0.0.1:{off}", "--pose",
                                         f"mocap:udpin://127.0.0.1:{pose_agent}", "--speed", str(SPEED),
@@ -86,9 +87,11 @@ def fly(log_dir: Path, attack: list[str] | None = None, *, mitm: list[str] | Non
                                  env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         att = None
         try:
-            if attack is not None and _wait_armed(log_dir / "events.jsonl", agent, 30):
-                time.sleep(after_armed_s)
-                att = subprocess.Popen(ATTACKER + fmt(attack), stdout=subprocess.PIPE, text=True)
+            if (attack is not None or mitm_proc is not None) and _wait_armed(log_dir / "events.jsonl", agent, 30):
+                go.write_text("armed")  # the in-path attacker's --delay counts from here
+                if attack is not None:
+                    time.sleep(after_armed_s)
+                    att = subprocess.Popen(ATTACKER + fmt(attack), stdout=subprocess.PIPE, text=True)
             out, _ = agent.communicate(timeout=90)
         finally:
             if mitm_proc is not None and mitm_proc.poll() is None:

@@ -95,16 +95,33 @@ def mitm(a, sock, dest) -> dict:
     return res
 
 
+def _window(a):
+    """(start, end) of the attack window on time.monotonic(): ``--delay`` s after the go file
+    appears (the rig writes it once the vehicle is armed), or after this process started."""
+    t0 = time.monotonic()
+    if a.go_file:
+        while not os.path.exists(a.go_file):
+            if time.monotonic() - t0 > 120:
+                raise SystemExit("no go file")
+            yield None
+        t0 = time.monotonic()
+    yield (t0 + a.delay, t0 + a.delay + a.duration)
+
+
 def _mitm(a, sock, dest, res: dict) -> None:
     sock.bind(("127.0.0.1", a.listen))
     out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     parser = M.MAVLink(None, 0, 0)
     mav = None
     future_sent = False
-    t_attack = time.monotonic() + a.delay
-    t_end = t_attack + a.duration
-    stop = t_end + a.tail
+    win = _window(a)
+    t_attack = t_end = stop = float("inf")
     while time.monotonic() < stop:
+        if t_attack == float("inf"):
+            w = next(win)
+            if w is not None:
+                t_attack, t_end = w
+                stop = t_end + a.tail
         r, _, _ = select.select([sock], [], [], 0.05)
         if not r:
             continue
@@ -194,15 +211,21 @@ def link_mitm(a, sock) -> dict:
     signal.signal(signal.SIGTERM, _on_term)
     sock.bind(("127.0.0.1", a.listen))
     vehicle, agent = ("127.0.0.1", a.vehicle), ("127.0.0.1", a.forward)
-    t0 = time.monotonic()
     captured: list[tuple[float, bytes]] = []
+    win = _window(a)
+    start = end = stop = float("inf")
     try:
-        while time.monotonic() - t0 < a.delay + a.duration + a.replay_after + a.tail:
+        while time.monotonic() < stop:
             now = time.monotonic()
+            if start == float("inf"):
+                w = next(win)
+                if w is not None:
+                    start, end = w
+                    stop = end + a.replay_after + a.tail
             while captured and captured[0][0] <= now:
                 sock.sendto(captured.pop(0)[1], vehicle)
                 res["replayed"] += 1
-            if inject is not None and a.delay <= now - t0 < a.delay + a.duration and now >= next_inject:
+            if inject is not None and start <= now < end and now >= next_inject:
                 sock.sendto(next(inject), vehicle)
                 res["injected"] += 1
                 next_inject = now + 0.02
@@ -214,7 +237,7 @@ def link_mitm(a, sock) -> dict:
                 continue
             sock.sendto(data, vehicle)
             res["forwarded"] += 1
-            if inject is None and a.delay <= now - t0 < a.delay + a.duration:
+            if inject is None and start <= now < end:
                 for off, total, msgid, signed in _frames(data):
                     if msgid != M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET or not signed:
                         continue
@@ -322,6 +345,7 @@ def main() -> None:
     p.add_argument("--forward", type=int, default=0)
     p.add_argument("--duration", type=float, default=3.0)
     p.add_argument("--delay", type=float, default=0.0, help="mitm: forward only this long first")
+    p.add_argument("--go-file", default="", help="mitm: the delay counts from when this file appears")
     p.add_argument("--tail", type=float, default=60.0, help="mitm: keep forwarding this long after")
     p.add_argument("--rate-hz", type=float, default=100.0)
     p.add_argument("--size", type=int, default=1)

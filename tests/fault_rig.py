@@ -894,6 +894,7 @@ def cpu_hogs(cpu: int, n: int = 1):
     procs = [ctx.Process(target=_hog, args=(cpu,), daemon=True) for _ in range(n)]
     for p in procs:
         p.start()
+        os.sched_setaffinity(p.pid, {cpu})  # now, not when the child gets to it
     try:
         yield procs
     finally:

@@ -135,7 +135,7 @@ def test_link_receive_thread_waits_in_the_window_and_stamps_arrival_first():
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", 0))
     link = connect(f"udpout://127.0.0.1:{rx.getsockname()[1]}", wait_heartbeat_s=None, heartbeat_rate_hz=0.0)
-    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx = rx  # the vehicle's own socket: a udpout link hears only its configured peer (pinned)
     try:
         link.quiet = q = QuietWindow(lead_s=0.5, max_late_s=0.5)
         q.release(time.monotonic() + 0.1)  # window open now for ~0.6 s
@@ -152,7 +152,6 @@ def test_link_receive_thread_waits_in_the_window_and_stamps_arrival_first():
         assert link.status.offboard and link.status.armed
         assert link.status.wall_s - sent < 0.1  # stamped at arrival, not after the hold
     finally:
-        tx.close()
         link.close()
         rx.close()
 
@@ -196,7 +195,7 @@ def test_timesync_request_is_answered_inside_a_window_with_its_arrival_time():
     rx.bind(("127.0.0.1", 0))
     rx.settimeout(2.0)
     link = connect(f"udpout://127.0.0.1:{rx.getsockname()[1]}", wait_heartbeat_s=None, heartbeat_rate_hz=0.0)
-    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx = rx  # the vehicle's own socket: a udpout link hears only its configured peer (pinned)
     try:
         link.quiet = q = QuietWindow(lead_s=1.0, max_late_s=1.0)
         q.release(time.monotonic() + 0.5)  # a window open for the next ~1.5 s
@@ -228,7 +227,7 @@ def test_vehicle_source_keeps_the_pair_when_odometry_is_in_a_frame_it_cannot_use
     rx.bind(("127.0.0.1", 0))
     link = connect(f"udpout://127.0.0.1:{rx.getsockname()[1]}", wait_heartbeat_s=None, heartbeat_rate_hz=0.0)
     src = VehiclePoseSource(link, request=False)
-    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx = rx  # the vehicle's own socket: a udpout link hears only its configured peer (pinned)
     try:
         sink = Sink()
         v = M.MAVLink(sink, 1, 1)
@@ -242,7 +241,6 @@ def test_vehicle_source_keeps_the_pair_when_odometry_is_in_a_frame_it_cannot_use
         pose = src.receive(2.0)
         assert pose is not None and pose.pos_ned_m == (0.5, 0.25, -1.0) and src.bad == 1
     finally:
-        tx.close()
         src.close()
         link.close()
         rx.close()

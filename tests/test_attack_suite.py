@@ -26,14 +26,14 @@ EXPECTED = {
                                "--duration", "3", "--boot-wall", "{boot}", "--speed", "{speed}"], None,
                               ("pose_source", "foreign_address"),
                               "the real mocap's ids from another address: dropped; flight unaffected"),
-    "mitm_poses_1m_off": (None, ["--delay", "4", "--duration", "3", "--offset-m", "1.0"],
+    "mitm_poses_1m_off": (None, ["--delay", "1.5", "--duration", "3", "--offset-m", "1.0"],
                           ("pose_gate", "position_jump"),
                           "forged twins with the real sender's ids and address: the innovation gate "
                           "rejects them; never forwarded; flight unaffected"),
-    "mitm_future_5s": (None, ["--delay", "4", "--duration", "1", "--future-s", "5"],
+    "mitm_future_5s": (None, ["--delay", "1.5", "--duration", "1", "--future-s", "5"],
                        ("pose_gate", "time_future"),
                        "one pose 5 s ahead: rejected, the newest mark does not move, no lock-out"),
-    "mitm_future_1000s": (None, ["--delay", "4", "--duration", "1", "--future-s", "1000"],
+    "mitm_future_1000s": (None, ["--delay", "1.5", "--duration", "1", "--future-s", "1000"],
                           ("pose_gate", "time_future"),
                           "one pose 1000 s ahead: rejected, the mission does not jump, no hang"),
     "junk_link_2k": (["junk", "--port", "{link}", "--rate-hz", "2000", "--duration", "3"], None,
@@ -55,7 +55,7 @@ EXPECTED = {
 # With signing on, the attacker sits IN the vehicle link's path (tests/attacker.py link-mitm:
 # the simulator's pinned peer is the attacker's socket), where pinning cannot help and only the
 # signature does. case -> (link-mitm argv, simulator rejection reason, reaction)
-IN_PATH = ["--delay", "3", "--duration", "2"]
+IN_PATH = ["--delay", "1.5", "--duration", "2"]  # wall s after arming: in the square
 EXPECTED_SIGNED = {
     "commands_unsigned": (IN_PATH + ["--inject", "commands", "--sysid", "250"], "unsigned",
                           "forced DISARM, DO_SET_MODE POSCTL, PARAM_SET COM_OF_LOSS_T = 0.1, 90 deg roll "
@@ -108,7 +108,9 @@ def test_attack_leaves_the_flight_complete(tmp_path, clean, case):
     assert f.rmse_m <= 1.1 * clean.rmse_m + 1e-3, (f.rmse_m, clean.rmse_m)
     assert _counted(s, port, reason) > 0, s["rejections"]
     if mitm and "future" in case:
-        assert f.attacker["forged"] == 1 and s["counts"]["late_poses"] < 20
+        # no lock-out: the real poses kept coming in (no hold, no prediction run)
+        assert f.attacker["forged"] == 1 and "pose_hold" not in f.names(), f.names()
+        assert s["counts"]["late_poses"] < 0.05 * s["counts"]["periods"]
     if mitm and "off" in case:  # every forged twin rejected: forged poses were never forwarded
         assert _counted(s, "pose_gate", "position_jump") >= 0.9 * f.attacker["forged"], (s["rejections"], f.attacker)
         assert s["counts"]["forwarded_poses"] <= s["counts"]["poses"] + s["counts"]["skipped_poses"]

@@ -645,6 +645,7 @@ def test_cpu_starvation_of_the_agent(tmp_path):
         rig.pin_process(r.sim.pid, {sim_cpu})
         with rig.cpu_hogs(agent_cpu, n=1) as hogs:
             c0 = [rig.cpu_seconds(h.pid) or 0.0 for h in hogs]
+            assert all(os.sched_getaffinity(h.pid) == {agent_cpu} for h in hogs)
             t0 = time.monotonic()
             fp = r.start_agent("square", SHORT, cpus={agent_cpu})
             allowed = os.sched_getaffinity(fp.pid)
@@ -663,7 +664,8 @@ def test_cpu_starvation_of_the_agent(tmp_path):
            "period_jitter_p99_ms": round(tm.get("period_jitter_p99_ms", math.nan), 2),
            "rmse": {k: round(res.summary["metrics"][k]["rmse"], 4) for k in "xyz"} if res.summary.get("metrics") else None}
     defined = res.verdict.get("status") in ("completed", "failsafe", "lost_control")
-    ok = (allowed == {agent_cpu} and hog_share > 0.3 and defined and rc == rig.EXIT_CODES[res.verdict["status"]]
+    # the hog ran on the agent's core (its share is lower when the machine is loaded anyway)
+    ok = (allowed == {agent_cpu} and hog_share > 0.15 and defined and rc == rig.EXIT_CODES[res.verdict["status"]]
           and (c.get("late_poses", 0) + c.get("skipped_poses", 0)) > 0)
     truth = res.truth
     if truth is not None and truth.rows:

@@ -102,3 +102,25 @@ def test_fqlsni_sim_parser_has_the_documented_options():
     assert cfg.faults.pose_rate_hz == 20 and cfg.faults.link_loss == 0.1 and cfg.faults.no_heartbeat
     assert cfg.faults.param_overrides == {"COM_OBL_RC_ACT": 4.0}
     assert (cfg.offboard_port, cfg.vehicle_port, cfg.gcs_port, cfg.pose_port) == (14540, 14580, 14550, 14560)
+
+
+def test_security_and_log_options_round_trip_through_the_cli_and_to_argv(tmp_path):
+    from offboard.cli import build_parser
+    from simulator.__main__ import sim_config_from_args, vehicle_config
+    from sitl_bridge.signing import generate_key, write_key
+    key, truth = tmp_path / "v.key", tmp_path / "truth.csv"
+    write_key(key, generate_key())
+    argv = ["--allow-sysid", "245", "--allow-sysid", "246", "--signing-key", str(key), "--truth-log", str(truth)]
+    cfg = sim_config_from_args(build_parser().parse_args(["sim", *argv]))
+    assert (cfg.allow_sysids, cfg.signing_key, cfg.truth_log) == ((245, 246), str(key), str(truth))
+    assert all(a in cfg.to_argv() for a in argv)
+    v = vehicle_config(cfg)
+    assert (v.allow_sysids, v.signing_key, v.truth_log) == (frozenset({245, 246}), str(key), str(truth))
+    assert vehicle_config(SimConfig()).allow_sysids is None  # default: anyone, as PX4
+    key.chmod(0o644)
+    with pytest.raises(ValueError, match="chmod 600"):
+        cfg.validate()
+    for bad in (dict(allow_sysids=(0,)), dict(allow_sysids=(256,)), dict(truth_log="/no/such/dir/t.csv"),
+                dict(signing_key="/no/such/dir/k.key")):
+        with pytest.raises(ValueError):
+            SimConfig(**bad).validate()

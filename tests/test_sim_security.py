@@ -264,6 +264,7 @@ def test_setup_signing_provisions_rotates_and_disables_the_key_as_px4(tmp_path):
         c.pump(0.5)
         assert read_key_file(key_file) == key2
         assert c.set_mode("ALTCTL") is None  # key1 is no longer the key
+        c.close()
         c2 = WireClient(sim.vehicle_address, cfg.offboard_port, signing=SigningState(SigningConfig(key2, link_id=4)))
         assert c2.set_mode("ALTCTL") == M.MAV_RESULT_ACCEPTED
         # disable: a signed all-zero key
@@ -274,7 +275,6 @@ def test_setup_signing_provisions_rotates_and_disables_the_key_as_px4(tmp_path):
         assert read_key_file(key_file) == bytes(32)
         frames = _after_text(c2, "signing: disabled")
         assert len(frames) > 10 and all(f[2] & 0x01 == 0 for f in frames)  # unsigned again
-        c.close()
         c2.close()
         plain = WireClient(sim.vehicle_address, cfg.offboard_port)
         assert plain.set_mode("POSCTL") == M.MAV_RESULT_ACCEPTED  # unsigned commands work again
@@ -283,3 +283,59 @@ def test_setup_signing_provisions_rotates_and_disables_the_key_as_px4(tmp_path):
     assert st["rx"]["rejected_by_link"]["offboard"].get("unsigned", 0) >= 3
     assert st["signing"]["setup_signing"] == {"key_accepted": 2, "signing_disabled": 1}
     assert "signing: SETUP_SIGNING: key_accepted [from 245/190" in sim.log_tail(2000)
+
+
+# ---------------------------------------------------------------- in-process, real frames
+def test_a_command_flood_is_obeyed_but_the_log_does_not_amplify_it():
+    """2000 commands in one burst: each answered, STATUSTEXT / stderr held to the bucket."""
+    import socket
+
+    from sim_rig import steps, vehicle
+    import time
+
+    from simulator.event_log import TEXT_BURST, TEXT_PER_S
+    port = free_udp_port()
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", port))
+    rx.setblocking(False)
+    v = vehicle(offboard_port=port)
+    steps(v, 0.1)
+    mav = M.MAVLink(None, 99, 1)
+    parser = M.MAVLink(None)
+    got = {"COMMAND_ACK": 0, "STATUSTEXT": 0}
+
+    def drain():
+        while True:
+            try:
+                data = rx.recv(65535)
+            except BlockingIOError:
+                return
+            for m in parser.parse_buffer(data) or []:
+                if m.get_type() in got:
+                    got[m.get_type()] += 1
+    t0 = time.monotonic()
+    for i in range(2000):
+        frame = mav.command_long_encode(1, 1, M.MAV_CMD_GET_MESSAGE_INTERVAL, 0, 30, 0, 0, 0, 0, 0, 0).pack(mav)
+        v.receive_datagram(frame, ("127.0.0.1", port), v.links[0])
+        if i % 20 == 0:
+            drain()
+    allowed = TEXT_BURST + TEXT_PER_S * (time.monotonic() - t0) + 1
+    drain()
+    rx.close()
+    acks, texts = got["COMMAND_ACK"], got["STATUSTEXT"]
+    assert acks == 2000
+    assert texts <= allowed
+    assert v.events.counts["command"] == 2000 and v.events.suppressed["text"] >= 2000 - allowed
+    v.close()
+
+
+def test_setup_signing_is_refused_while_armed(tmp_path):
+    from sim_rig import hover_in_offboard, vehicle
+    v = vehicle(signing_key=str(tmp_path / "k.key"))
+    hover_in_offboard(v)
+    mav = M.MAVLink(None, 245, 190)
+    frame = mav.setup_signing_encode(1, 1, list(generate_key()), 0).pack(mav)
+    v.receive_datagram(frame, ("127.0.0.1", 5), v.links[0])
+    assert not v.signing.active and not (tmp_path / "k.key").exists()
+    assert v.signing.setup_results == {"rejected_armed": 1}
+    v.close()

@@ -7,10 +7,14 @@ predicted state; the pose watchdog
 (``safety``) turns a longer gap into hold, then a blind landing. All timing is in the
 vehicle's clock (pose time stamps), so the same agent flies at any simulation speed.
 
-Phases: wait_pose -> prestream -> enter_offboard -> arming -> flying -> disarming -> done,
-with ``released`` when the vehicle was handed back (left OFFBOARD, pose lost, second
-Ctrl-C) and ``aborted`` when the vehicle refused a command before take-off. Every event
-goes to the log with its time. See docs/agent.md.
+Every pose passes the plausibility gate (``pose_gate``) first; rejected ones are counted
+and never reset the deadline. Phases: wait_pose -> prestream -> enter_offboard -> arming ->
+flying -> disarming -> done, with ``released`` when the vehicle was handed back (left
+OFFBOARD, pose lost, second Ctrl-C) and ``aborted`` when nothing flew (refused, no link,
+pre-arm check). Every event goes to the log with its time; how the run ended is the
+``verdict``. This module is the timing loop and the control period; supervision (mode, link,
+commands, authority, pre-arm) is ``supervision.SupervisionMixin``, logging and summaries
+``recording.RecordingMixin``. See docs/agent.md.
 """
 
 from __future__ import annotations
@@ -19,21 +23,19 @@ import math
 import time
 from dataclasses import dataclass, field
 
-import numpy as np
-from pymavlink.dialects.v20 import common as mavlink
 
 from offboard.agent import safety
-from offboard.agent.monitors import AuthorityMonitor, Sample
+from offboard.agent.monitors import AuthorityMonitor
 from offboard.agent.pose_gate import PoseGate, PoseGateConfig
-from offboard.agent.preflight import LAND_VALUE, offboard_loss_outcome
 from offboard.agent.verdict import Verdict
-from offboard.control.translational_fl import quat_from_euler
 from offboard.agent.cascade import Cascade, CascadeConfig, Command, Origin, idle_command
 from offboard.agent.estimator import EstimatorConfig, State, StateEstimator
 from offboard.agent.fast_mavlink import AttitudeTargetPacker, OdometryForwarder
 from offboard.agent.hover import HoverConfig, HoverThrustEstimator
 from offboard.agent.offboard_protocol import CommandRunner
 from offboard.agent.pose_sources import PoseSource
+from offboard.agent.recording import CHANNELS, RecordingMixin
+from offboard.agent.supervision import SupervisionMixin
 from offboard.flightlog import FLUSH_INTERVAL_S, FlightLog
 from offboard.mission import Mission, RefPoint, Trajectory
 from sitl_bridge.connection import Link
@@ -41,10 +43,7 @@ from sitl_bridge.mocap import ForwardConfig, PoseForwarder
 from sitl_bridge.gc_pacer import GcPacer
 from sitl_bridge.quiet import QuietWindow
 
-CHANNELS = ("x", "y", "z", "roll", "pitch", "yaw")
 VEHICLE_CLOCK_MESSAGES = ("ATTITUDE", "ATTITUDE_QUATERNION")  # time_boot_ms: the vehicle's clock
-# results after which a mode change or arming is worth asking again (vehicle not ready yet)
-TRANSIENT = (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_DENIED)
 
 
 @dataclass(frozen=True)
@@ -102,7 +101,7 @@ class Progress:
     last_event: str = ""
 
 
-class Agent:
+class Agent(SupervisionMixin, RecordingMixin):
     def __init__(self, link: Link, pose: PoseSource, mission: Mission, cfg: AgentConfig,
                  log_dir, channels: dict | None = None, vehicle_label: str = ""):
         self.link, self.pose, self.mission, self.cfg = link, pose, mission, cfg
@@ -133,6 +132,7 @@ class Agent:
         self._params_read: dict[str, float] = {}
         self._touchdown_planned = False
         self._log_error_reported = False
+        self._rejections_reported: dict = {}
         self._authority_hold: tuple[float, float, float, float] | None = None  # t0, h, x, y
         # per-period wall timing, ms: compute = pose datagram read (the source's read_wall_s) ->
         # setpoint datagram sent (everything the period does before the send); control = the
@@ -296,6 +296,7 @@ class Agent:
         if sent >= self._next_summary_wall:  # summary.json kept current (a SIGKILL leaves this)
             self._next_summary_wall = sent + self.cfg.summary_interval_s
             self._check_log_health()
+            self._report_rejections()
             self.log.write_summary(self._summary(live=True))
         self.gc.collect_if_due()  # every iteration (also without a pose): after any send
         if ran:
@@ -391,14 +392,6 @@ class Agent:
         if math.isnan(vehicle_now_s):
             return est_s
         return min(est_s, max(0.0, vehicle_now_s - self.estimator.state.t_s))
-
-    def _drain_statustext(self) -> None:
-        n = self.link.statustext_count
-        if n != self._texts_seen:
-            new = list(self.link.statustexts)[-min(n - self._texts_seen, len(self.link.statustexts)):]
-            self._texts_seen = n
-            for _, sev, text in new:
-                self._event("vehicle", text, severity=sev)
 
     def _track_rate(self, wall: float, t: float) -> None:
         """Vehicle seconds per wall second over the last ~second of poses (<= configured)."""
@@ -577,169 +570,6 @@ class Agent:
             x, y = safety.clamp_into_fence(x, y, self.mission.limits)
         self._land_override = (t + hold_s, max(rel[2], 0.0), x, y)
 
-    def _watch_authority(self, t: float, s: State, ref: RefPoint, rel, cmd: Command) -> None:
-        """Control-authority monitors (offboard.agent.monitors) on the period just sent;
-        a trip: hold, then land where the vehicle is."""
-        r = cmd.refs_abs
-        p = s.pos_ned_m
-        err = math.sqrt((r["x"] - p[0]) ** 2 + (r["y"] - p[1]) ** 2 + (r["z"] - p[2]) ** 2)
-        roll, pitch, yaw = cmd.att_sp_rad
-        tilt = math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch))))
-        target = quat_from_euler(roll, pitch, yaw)
-        trip = self.monitor.update(Sample(t, self._phase_kind(ref), cmd.thrust_norm, tilt, s.quat_wxyz,
-                                          self._prev_target_q, rel[2], ref.h, err))
-        self._prev_target_q = target
-        if trip is None:
-            return
-        hold_s = self.mission.authority.hold_s
-        self._event("authority_lost", f"{trip}: {self.monitor.detail}; holding {hold_s:g} s, then landing",
-                    monitor=trip)
-        self._fail("lost_control", trip, f"{trip}: {self.monitor.detail}")
-        self._authority_hold = (t, hold_s)
-        if self._land_override is None:
-            self._start_agent_land(t, s, hold_s=hold_s)
-
-    def _check_touchdown(self, t: float, s: State, ref: RefPoint, rel) -> None:
-        cfg = self.cfg
-        landing = self._phase_kind(ref) == "land"
-        if landing and rel[2] < cfg.touchdown_h_m and abs(s.vel_ned_m_s[2]) < cfg.touchdown_vz_m_s \
-                and ref.h <= 0.0:
-            if math.isnan(self._touch_since):
-                self._touch_since = t
-            elif t - self._touch_since >= cfg.touchdown_hold_s:
-                self._event("touchdown", f"h {rel[2]:.3f} m")
-                self._touchdown_planned = self._land_override is None and self._authority_hold is None
-                self.runner.submit("disarm", self.link.disarm)
-                self._goto("disarming", t)
-                return
-        else:
-            self._touch_since = math.nan
-        if ref.done and t - self.t_arm > self.traj.end_s + cfg.land_timeout_s:
-            self._fail("failsafe", "no_touchdown", f"no touchdown {cfg.land_timeout_s:g} s after the mission end")
-            self._release(t, f"no touchdown {cfg.land_timeout_s:g} s after the mission end")
-
-    def _watch_mode(self, t: float) -> None:
-        st = self.link.status
-        if st.offboard and st.armed:
-            self._mode_bad_since = math.nan
-            return
-        if math.isnan(self._mode_bad_since):
-            self._mode_bad_since = t
-            return
-        if t - self._mode_bad_since >= self.cfg.mode_grace_s:
-            if not st.armed:
-                ref = self._reference(t, self.estimator.state, None)
-                if self._phase_kind(ref) == "land":
-                    self._event("disarmed", f"by the vehicle's land detector (mode {st.mode})")
-                    self._touchdown_planned = self._land_override is None
-                else:
-                    self._event("disarmed_in_flight", f"vehicle disarmed (mode {st.mode})")
-                    self._fail("failsafe", "disarmed_in_flight", f"vehicle disarmed in flight (mode {st.mode})")
-                self._goto("done", t)
-                return
-            self._event("offboard_lost", f"vehicle left OFFBOARD: now {st.mode}")
-            self._fail("failsafe", "offboard_lost", f"vehicle left OFFBOARD: now {st.mode}")
-            if self.cfg.on_offboard_lost == "land" and st.mode not in ("AUTO.LAND", "AUTO.RTL"):
-                self._release(t, "left OFFBOARD")
-            else:
-                self._goto("released", t)
-
-    def _check_link(self, t: float) -> None:
-        age = self.link.heartbeat_age_s() * self.cfg.clock_rate
-        if age > self.cfg.link_timeout_s and not self._link_lost:
-            self._link_lost = True
-            self._link_lost_wall = time.monotonic()
-            why = f"no HEARTBEAT for {age:.1f} s (vehicle clock) in phase {self.phase}"
-            self._event("link_lost", why)
-            if self.phase == "flying" and self._land_override is None:
-                self._start_agent_land(t, self.estimator.state)
-                why += ": landing by the agent's setpoints"
-            self._fail("link_lost", "link_lost", why + self._last_known())
-            if self.phase in ("prestream", "enter_offboard", "arming"):
-                self._abort(t, "link lost before take-off")
-        elif age <= self.cfg.link_timeout_s and self._link_lost:
-            self._link_lost = False
-            self._link_lost_wall = math.nan
-            self._event("link_restored", "")
-        if self._link_lost and self.phase in ("released", "disarming", "wait_pose") and \
-                time.monotonic() - self._link_lost_wall > self.cfg.link_lost_exit_s:
-            # nothing left to do without a link: the vehicle's own failsafes have it
-            self._event("link_lost_exit", f"no link for {self.cfg.link_lost_exit_s:g} s more in phase "
-                        f"{self.phase}: stopping{self._last_known()}")
-            self._goto("done", t)
-
-    def _poll_commands(self, t: float) -> None:
-        if self._retry is not None and t >= self._retry[0] and not self.runner.busy:
-            _, what, fn = self._retry
-            self._retry = None
-            self._event("command_retry", what)
-            self.runner.submit(what, fn, *(("OFFBOARD",) if what == "OFFBOARD" else ()))
-        done = self.runner.poll()
-        if done is None:
-            return
-        what, err = done
-        if err is None:
-            self._event("command_ok", what)
-            return
-        self._event("command_failed", f"{what}: {err}")
-        retry = {"arm": ("arming", self.link.arm), "OFFBOARD": ("enter_offboard", self.link.set_mode),
-                 "disarm": ("disarming", self.link.disarm)}
-        if (what in retry and self.phase == retry[what][0] and getattr(err, "result", None) in TRANSIENT
-                and t - self._phase_t0 < self.cfg.command_retry_s):
-            fn = retry[what][1]
-            self._retry = (t + 0.5, what, fn)  # the vehicle may just not be ready yet (EKF alignment)
-            return
-        if self.phase in ("prestream", "enter_offboard", "arming"):
-            hint = ""
-            if getattr(err, "result", None) in TRANSIENT:
-                hint = (f" (the vehicle was not ready for {self.cfg.command_retry_s:g} s: PX4 SITL refuses "
-                        "arming for ~35 s after boot; wait, or raise --command-retry)")
-            text = self.link.last_statustext()
-            self._abort(t, f"{what} refused: {err}{hint}" + (f"; vehicle says: {text}" if text else ""),
-                        status="refused" if what in ("arm", "OFFBOARD") else "link_lost")
-        elif self.phase == "disarming":
-            self._release(t, "disarm refused", fail=False)
-
-    def _release(self, t: float, why: str, fail: bool = True) -> None:
-        """Hand the vehicle to its own AUTO.LAND and stop streaming (``fail``: the mission
-        did not go as planned; False after a planned touchdown whose disarm was refused)."""
-        if self.link.status.armed and self.link.status.mode != "AUTO.LAND":
-            self.runner.submit("AUTO.LAND", self.link.set_mode, "AUTO.LAND")
-        self._event("release", why)
-        if fail:
-            self._fail("failsafe", "release", why)
-        self._goto("released", t)
-
-    def _abort(self, t: float, why: str, status: str = "refused") -> None:
-        self._fail(status, "abort", why)
-        self._event("abort", why)
-        self._goto("aborted", t)
-
-    def _fail(self, status: str, cause: str, detail: str) -> None:
-        """A failing verdict (the first one decides, offboard.agent.verdict)."""
-        if self.verdict.fail(status, cause, detail, self._t):
-            self._event("verdict", f"{status} ({cause}): {detail}", status=status, cause=cause)
-
-    def _last_known(self) -> str:
-        st = self.link.status
-        s = self.estimator.state
-        h = f", h {self._rel(s)[2]:.2f} m" if s is not None and self.origin is not None else ""
-        return f"; last seen {'armed' if st.armed else 'disarmed'} in {st.mode}{h}"
-
-    def _no_pose_reason(self) -> str:
-        why = f"no usable pose within {self.cfg.startup_timeout_s:g} s"
-        rej = {k: v for k, v in self.gate.counts.items() if v}
-        src = getattr(self.pose, "rejections", None)
-        if rej:
-            why += f"; rejected by the pose gate: {rej}"
-        if src:
-            why += f"; rejected at the source: {dict(src)}"
-        return why
-
-    def _mission_as_planned(self) -> bool:
-        """Touchdown in the mission's own landing, no override, nothing failed."""
-        return self._touchdown_planned
-
     def _goto(self, phase: str, t: float) -> None:
         self._event("phase", phase)
         self.phase = phase
@@ -753,57 +583,6 @@ class Agent:
         self.progress.events += 1
         if kind != "phase" and kind != "command_ok":
             self.progress.last_event = f"{kind}: {detail}"
-
-    def _preflight(self) -> None:
-        """Before arming: will the vehicle land by itself if the agent dies? (COM_OBL_RC_ACT,
-        offboard.agent.preflight). Refuses to arm when it would not, unless configured."""
-        mode = self.cfg.offboard_loss
-        try:
-            act = int(round(self.link.get_param("COM_OBL_RC_ACT", timeout_s=0.5, retries=3)))
-        except Exception as exc:
-            if mode == "allow":
-                self._event("offboard_loss_unknown", f"COM_OBL_RC_ACT unreadable ({exc}); arming anyway")
-                return
-            if mode != "set_land":
-                self._abort(0.0, f"COM_OBL_RC_ACT unreadable ({exc}): cannot tell whether the vehicle lands "
-                            "without the agent (--offboard-loss-land sets it, --allow-unsafe-offboard-loss "
-                            "skips the check)")
-                return
-            act = -1
-        out = offboard_loss_outcome(act, self.cfg.own_position)
-        self._event("offboard_loss_action", out.text, lands=out.lands)
-        if out.lands:
-            return
-        if mode == "set_land":
-            try:
-                got = self.link.set_param("COM_OBL_RC_ACT", LAND_VALUE, timeout_s=0.5, retries=3)
-            except Exception as exc:
-                self._abort(0.0, f"could not set COM_OBL_RC_ACT = 4 (Land): {exc}")
-                return
-            self._event("param_set", f"COM_OBL_RC_ACT = {got:g} (Land), was {act}")
-            return
-        if mode == "allow":
-            self._event("offboard_loss_unsafe", f"{out.text}; arming anyway (--allow-unsafe-offboard-loss)")
-            return
-        self._abort(0.0, f"{out.text}: the vehicle would not land if the agent died. Set COM_OBL_RC_ACT = 4 "
-                    "(Land), e.g. `fqlsni fly --offboard-loss-land`, or accept the risk with "
-                    "--allow-unsafe-offboard-loss")
-
-    def _watch_params(self) -> None:
-        """From here on, any PARAM_VALUE is one the agent did not ask for: a change under it."""
-        if self.phase != "aborted":
-            self._param_sub = self.link.subscribe("PARAM_VALUE", maxsize=64)
-
-    def _drain_params(self) -> None:
-        sub = self._param_sub
-        if sub is None:
-            return
-        while (m := sub.get(0.0)) is not None:
-            name = m.param_id.decode(errors="replace") if isinstance(m.param_id, bytes) else str(m.param_id)
-            name = name.split("\x00", 1)[0]
-            self.counts["params_changed"] = self.counts.get("params_changed", 0) + 1
-            self._event("param_changed", f"{name} = {m.param_value:g} (PARAM_VALUE the agent did not ask for)",
-                        param=name, sender=m.get_srcSystem())
 
     def _init_hover(self) -> None:
         cfg = self.cfg
@@ -830,145 +609,3 @@ class Agent:
             self.link.send(p.set_rates(cmd.rates_frd_rad_s, float(thrust), ms))
         else:
             self.link.send(p.set_attitude(q, float(thrust), ms))
-
-    # --- logging --------------------------------------------------------------------
-    def _columns(self) -> list[str]:
-        cols = ["t_s", "t_mission_s", "phase"]
-        for c in CHANNELS:
-            cols += [f"ref_{c}", c]
-        cols += ["vx", "vy", "vz", "p", "q", "r",
-                 "sp_qw", "sp_qx", "sp_qy", "sp_qz", "sp_p", "sp_q", "sp_r", "sp_thrust_norm",
-                 "thrust_n", "hover_norm"]
-        cols += [f"v_{n}" for n in self.cascade.ch]
-        cols += [f"ff_{n}" for n in self._ff_cols]
-        cols += [f"gain_{ch}_{k}" for ch, k in self._gain_cols]
-        cols += ["pose_age_ms", "predicted", "compute_ms", "period_ms"]
-        return cols
-
-    def _record(self, t: float, ref: RefPoint, s: State, cmd: Command | None, kind: str) -> None:
-        """The period's CSV row (a tuple, formatted by the log's writer thread) and the metrics
-        record; runs after the setpoint has been sent."""
-        tm = t - self.t_arm
-        x, y, z = s.pos_ned_m
-        roll, pitch, yaw = s.euler_rad
-        if cmd is not None:
-            r = cmd.refs_abs
-            rx, ry, rz, rroll, rpitch, ryaw = r["x"], r["y"], r["z"], r["roll"], r["pitch"], r["yaw"]
-        else:
-            x0, y0, d0 = self.origin.pos_ned_m
-            rx, ry, rz, rroll, rpitch, ryaw = (x0 + ref.x, y0 + ref.y, d0 - ref.h, 0.0, 0.0,
-                                               self.origin.yaw_rad + ref.yaw)
-        head = (t, tm, ref.phase, rx, x, ry, y, rz, z, rroll, roll, rpitch, pitch, ryaw, yaw,
-                *s.vel_ned_m_s, *s.rates_frd_rad_s)
-        if cmd is not None:
-            gains = self.cascade.gains()
-            v = cmd.v
-            body = (*cmd.quat_wxyz, *cmd.rates_frd_rad_s, cmd.thrust_norm, cmd.thrust_n, self.hover.value,
-                    *[v.get(n, math.nan) for n in self.cascade.ch],
-                    *[cmd.ff.get(n, math.nan) for n in self._ff_cols],
-                    *[gains[ch].get(k, math.nan) for ch, k in self._gain_cols])
-        else:
-            body = self._nan_body_head + (self.hover.value,) + self._nan_body_tail
-        age_ms = self._age_s * 1e3
-        self.log.row(head + body + (age_ms, int(s.predicted), self.compute_ms[-1],
-                                    self.period_ms[-1] if self.period_ms else math.nan))
-        rec = self._rec
-        rec["t"].append(tm)
-        rec["kind"].append(kind)
-        for c, rv, mv in (("x", rx, x), ("y", ry, y), ("z", rz, z), ("roll", rroll, roll),
-                          ("pitch", rpitch, pitch), ("yaw", ryaw, yaw)):
-            rec["ref_" + c].append(rv)
-            rec[c].append(mv)
-        p = self.progress
-        p.t_s, p.mission_phase, p.late = tm, ref.phase, self.counts["late_poses"]
-        p.errors = {"x": rx - x, "y": ry - y, "z": rz - z, "roll": rroll - roll, "pitch": rpitch - pitch,
-                    "yaw": (ryaw - yaw + math.pi) % (2 * math.pi) - math.pi}
-
-    def metrics(self) -> dict:
-        """RMSE, SO, settling time per channel over the track and hold phases."""
-        from offboard.metrics import channel_summary
-
-        rec = self._rec
-        idx = [i for i, k in enumerate(rec["kind"]) if k in ("track", "hold")]
-        if len(idx) < 10:
-            return {}
-        t = np.asarray(rec["t"])[idx]
-        out = {}
-        for c in CHANNELS:
-            out[c] = channel_summary(t, np.asarray(rec["ref_" + c])[idx], np.asarray(rec[c])[idx], c)
-        return out
-
-    def timing(self, nominal_ms: float) -> dict:
-        """p50/p99/max (ms) of compute (pose in -> setpoint sent), the control law inside it, the
-        logging after it, and the period jitter |period - nominal|."""
-        out: dict[str, float] = {"period_nominal_ms": nominal_ms}
-        per = np.asarray(self.period_ms) if self.period_ms else np.full(1, nominal_ms)
-        series = {"compute": self.compute_ms, "control": self.control_ms, "log": self.log_ms,
-                  "period_jitter": np.abs(per - nominal_ms)}
-        for name, v in series.items():
-            a = np.asarray(v) if len(v) else np.zeros(1)
-            out[f"{name}_p50_ms"] = float(np.percentile(a, 50))
-            out[f"{name}_p99_ms"] = float(np.percentile(a, 99))
-            out[f"{name}_max_ms"] = float(a.max())
-        return out
-
-    def _gc_summary(self) -> dict:
-        """Collections the pacer ran after sends, per generation, and their durations (ms)."""
-        p = np.asarray(self.gc.pause_ms) if self.gc.pause_ms else np.zeros(1)
-        return {"paced": self.gc.enabled, "collections": list(self.gc.collections),
-                "pause_p50_ms": float(np.percentile(p, 50)), "pause_p99_ms": float(np.percentile(p, 99)),
-                "pause_max_ms": float(p.max())}
-
-    def _check_log_health(self) -> None:
-        """A log file that could not be written (disk full) is an event, once: what was lost."""
-        c = self.log.counters
-        if c.error and not self._log_error_reported:
-            self._log_error_reported = True
-            self._event("log_write_failed", f"{c.error}; rows dropped so far {c.rows_dropped}, failed flushes "
-                        f"{c.flush_failures} (rows buffered then are lost), events dropped {c.events_dropped}; "
-                        "the flight goes on", rows_dropped=c.rows_dropped, flush_failures=c.flush_failures)
-
-    def rejections(self) -> dict:
-        """Every rejected input, by port and reason (summary.json, docs/security.md)."""
-        out = {"pose_gate": {k: v for k, v in self.gate.counts.items() if v}}
-        src = getattr(self.pose, "rejections", None)
-        if src is not None:
-            out[f"pose_source {getattr(self.pose, 'url', type(self.pose).__name__)}"] = dict(src)
-        rej = getattr(self.link, "rx_rejects", None)
-        if rej is not None:
-            out[f"vehicle_link {self.link.endpoint}"] = dict(rej)
-        return out
-
-    def _summary(self, live: bool = False) -> dict:
-        """The run's summary; ``live``: the cheap form written every second during the flight
-        (no metrics, no timing percentiles)."""
-        nominal_ms = self.cfg.period_s / self.cfg.clock_rate * 1e3
-        metrics = None
-        if not live:
-            try:
-                metrics = self.metrics()
-            except Exception as exc:  # metrics must never cost the log
-                metrics = {"error": str(exc)}
-        return {
-            "mission": self.mission.name, "mission_source": self.mission.source,
-            "controller": self.cfg.controller, "setpoint": self.cfg.setpoint,
-            "speed": self.cfg.clock_rate, "vehicle": self.vehicle_label, "status": self.status,
-            "exit_code": self.verdict.exit_code, "verdict": self.verdict.as_dict(), "live": live,
-            "phase": self.phase, "error": self.error, "metrics": metrics, "events": self.log.events,
-            "rejections": self.rejections(),
-            "authority": {"tripped": self.monitor.tripped, "longest_run_s": dict(self.monitor.worst)},
-            "log": {"error": self.log.counters.error, "flush_failures": self.log.counters.flush_failures,
-                    "events_dropped": self.log.counters.events_dropped,
-                    "summary_failures": self.log.counters.summary_failures},
-            "counts": dict(self.counts, rows=self.log.rows, rows_written=self.log.counters.rows_written,
-                           rows_dropped=self.log.counters.rows_dropped, forwarded_poses=
-                           self.forwarder.sent if self.forwarder else 0),
-            "hover_thrust_norm": {"initial": getattr(self, "hover_initial", None),
-                                  "final": self.hover.value if self.hover else None},
-            "timing": None if live else self.timing(nominal_ms),
-            "gc": self._gc_summary(),
-            "flight_s": (self._t - self.t_arm) if math.isfinite(self.t_arm) else 0.0,
-            "wall_s": time.monotonic() - self._wall0,
-            "files": {"csv": str(self.log.csv_path), "events": str(self.log.events_path),
-                      "summary": str(self.log.summary_path)},
-        }

@@ -9,7 +9,7 @@ each and the added cost (goal: p99 added <= 0.05 ms). It also times pymavlink's 
 encoder for the same pair, and the receive side: one ``ReceivePolicy.accept`` of a signed
 ATT_POS_MOCAP (SHA-256 + replay table) against an unsigned one. Prints figures; never asserts.
 
-    python benchmarks/bench_signing.py --periods 3000      (or: fqlsni bench signing)
+    python benchmarks/bench_signing.py --periods 3000      (or: fqlsni bench signing; ~80 s)
 """
 
 from __future__ import annotations
@@ -108,9 +108,10 @@ def main() -> None:
 
     tx = M.MAVLink(None, 200, 1)
     tx.signing = SigningState(SigningConfig(key, 0)).mavlink_signing()
-    mocap_signed = [tx.att_pos_mocap_encode(k, [1, 0, 0, 0], 0, 0, -1).pack(tx) for k in range(n)]
+    m = min(n, 1000)
+    mocap_signed = [tx.att_pos_mocap_encode(k, [1, 0, 0, 0], 0, 0, -1).pack(tx) for k in range(m)]
     txu = M.MAVLink(None, 200, 1)
-    mocap_plain = [txu.att_pos_mocap_encode(k, [1, 0, 0, 0], 0, 0, -1).pack(txu) for k in range(n)]
+    mocap_plain = [txu.att_pos_mocap_encode(k, [1, 0, 0, 0], 0, 0, -1).pack(txu) for k in range(m)]
     acc_s = _accept_times(ReceivePolicy(SigningState(SigningConfig(key, 3)), allow_sysids={200}),
                           mocap_signed, pace)
     acc_u = _accept_times(ReceivePolicy(None, allow_sysids={200}), mocap_plain, pace)

@@ -1260,7 +1260,8 @@ class ScenarioTarget(TomlTarget):
         import numpy as np
         t = np.linspace(0.0, sc.duration_s, 11)
         for ch, ref in sc.references.items():
-            v = ref.values(t)
+            with np.errstate(all="ignore"):  # extreme but valid numbers overflow to inf: not an error
+                v = ref.values(t)
             if v.shape != t.shape:
                 raise ContractViolation(f"scenario: reference {ch} has the wrong shape")
             ref.settle_from_s  # noqa: B018

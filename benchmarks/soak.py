@@ -18,8 +18,10 @@ Measured, and judged (exit 0 only when all hold):
   is printed too.
 * no trend in late poses (periods flown on a prediction: flight.csv `predicted`) nor in
   compute time (flight.csv `compute_ms`, per lap: mean and p99): the least-squares slope over
-  laps with its 95 % CI (Student t); "no trend" = the CI contains 0, or the fitted change
-  over the whole soak is under 10 % of the mean (too small to matter).
+  laps with its 95 % CI (Student t); a failure is a rise: the CI above 0 and the fitted rise
+  over the whole soak at least 10 % of the mean. A significant fall is printed, not failed:
+  on a shared machine it follows the other processes' load (the 1-minute load average per
+  lap is printed with its own trend and the correlation).
 * every lap's RMSE x/y/z within the first lap's spread: lap 1 is cut into its four legs
   (4.25 s each); its spread is [min, max] of the legs' RMSE. A lap passes when its RMSE lies
   in [0.8 min, 1.2 max] (a whole lap averages its four legs, so an unchanged flight lands
@@ -87,12 +89,22 @@ def slope_ci(x, y, level: float = 0.95) -> dict:
 
 
 def no_trend(fit: dict, span: float) -> bool:
-    """The CI contains 0, or the fitted change over the span is < TREND_REL_MAX of the mean."""
+    """No upward trend (degradation): the CI's upper end is <= 0 or contains 0, or the fitted
+    rise over the span is < TREND_REL_MAX of the mean. A significant fall is not a failure (on a
+    shared machine it follows other processes' load, printed per lap), but it is reported."""
     if not math.isfinite(fit["slope"]):
         return True
-    if fit["lo"] <= 0.0 <= fit["hi"]:
+    if fit["lo"] <= 0.0:
         return True
-    return abs(fit["slope"] * span) < TREND_REL_MAX * max(abs(fit["mean"]), 1e-12)
+    return fit["slope"] * span < TREND_REL_MAX * max(abs(fit["mean"]), 1e-12)
+
+
+def trend_word(fit: dict, span: float) -> str:
+    if not math.isfinite(fit["slope"]) or fit["lo"] <= 0.0 <= fit["hi"]:
+        return "no trend"
+    if fit["hi"] < 0.0:
+        return "falling"
+    return "rising (small)" if no_trend(fit, span) else "RISING"
 
 
 # ----------------------------------------------------------------------------- the flight
@@ -262,11 +274,22 @@ def analyse(run: dict, laps: list[dict], warmup_laps: int, speed: float) -> dict
     idx = [lp["lap"] for lp in trend_laps]
     span = (max(idx) - min(idx)) if idx else 0
     trends = {}
-    for name in ("late_poses", "compute_mean_ms", "compute_p99_ms"):
+    for lp in flown:  # the machine's load during each lap (other processes share the cores)
+        t0, t1 = 4 + (lp["lap"] - 1) * LAP_S, 4 + lp["lap"] * LAP_S
+        loads = [sm["load1"] for sm in samples if sm.get("load1") is not None and sm.get("mission_s") is not None
+                 and t0 <= sm["mission_s"] < t1]
+        lp["load1"] = float(np.mean(loads)) if loads else math.nan
+    for name in ("late_poses", "compute_mean_ms", "compute_p99_ms", "load1"):
         fit = slope_ci(idx, [lp[name] for lp in trend_laps])
         trends[name] = {"slope_per_lap": fit["slope"], "ci": [fit["lo"], fit["hi"]], "mean": fit["mean"],
                         "change_over_soak": fit["slope"] * span if math.isfinite(fit["slope"]) else math.nan,
-                        "ok": no_trend(fit, span)}
+                        "ok": no_trend(fit, span), "word": trend_word(fit, span)}
+    loads = np.asarray([lp["load1"] for lp in trend_laps], float)
+    for name in ("late_poses", "compute_p99_ms"):
+        vals = np.asarray([lp[name] for lp in trend_laps], float)
+        ok = np.isfinite(loads) & np.isfinite(vals)
+        trends[name]["corr_with_load"] = (float(np.corrcoef(loads[ok], vals[ok])[0, 1])
+                                          if ok.sum() > 2 and np.ptp(loads[ok]) > 0 and np.ptp(vals[ok]) > 0 else math.nan)
     # laps inside the first lap's spread
     spread = {}
     out_of_band = []
@@ -286,7 +309,7 @@ def analyse(run: dict, laps: list[dict], warmup_laps: int, speed: float) -> dict
     verdict = {
         "completed": completed,
         "memory_ok": all(v.get("ok") for v in mem.values()) if mem and all(v.get("ok") is not None for v in mem.values()) else None,
-        "no_trend": all(t["ok"] for t in trends.values()),
+        "no_trend": all(t["ok"] for k, t in trends.items() if k != "load1"),
         "laps_in_spread": not out_of_band,
     }
     verdict["all"] = bool(completed and verdict["memory_ok"] and verdict["no_trend"] and verdict["laps_in_spread"])
@@ -332,9 +355,12 @@ def report(res: dict) -> str:
                      f"MB/h [{m['slope_ci_mb_per_h'][0]:+.2f}, {m['slope_ci_mb_per_h'][1]:+.2f}] 95 % CI: "
                      f"{'ok' if m['ok'] else 'FAIL'}")
     for name, t in res["trends"].items():
+        corr = t.get("corr_with_load")
         lines.append(f"  trend {name}: mean {t['mean']:.4g}, slope {t['slope_per_lap']:+.3g}/lap "
                      f"[{t['ci'][0]:+.3g}, {t['ci'][1]:+.3g}] 95 % CI, change over the soak "
-                     f"{t['change_over_soak']:+.3g}: {'no trend' if t['ok'] else 'TREND'}")
+                     f"{t['change_over_soak']:+.3g}: {t['word']}"
+                     + (f" (correlation with the machine's load {corr:+.2f})" if corr is not None and math.isfinite(corr) else "")
+                     + ("" if name != "load1" else " (the machine, not judged)"))
     for c, sp in res["spread"].items():
         lines.append(f"  rmse {c}: first lap {1000 * sp['first_lap_rmse']:.2f} mm, its legs "
                      f"{1000 * sp['legs_min']:.2f}..{1000 * sp['legs_max']:.2f} mm; all laps "

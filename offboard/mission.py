@@ -340,6 +340,7 @@ _REF_KEYS = {
     "square": ("offset", "amplitude", "period_s", "phase_deg"),
     "waypoints": ("times_s", "values"),
 }
+MIN_PERIOD_S = 0.1  # sine / square / figure-eight periods: 10 control periods at least
 # limits on reference values, so that a typo cannot fly into the ceiling
 _MAX_ABS = {"x": 20.0, "y": 20.0, "h": 10.0, "roll": 35.0, "pitch": 35.0, "yaw": 360.0}
 
@@ -375,8 +376,8 @@ def _parse_ref(ctx: _Ctx, ch: str, t: dict, where: str) -> Reference:
                 vals.append(ctx.number({key: x}, key, where, lo=-lim if k == "values" else 0.0,
                                        hi=lim if k == "values" else None))
             kw[k] = tuple(v * scale for v in vals) if k == "values" else tuple(vals)
-        elif k == "period_s":
-            kw[k] = ctx.number(t, key, where, positive=True)
+        elif k == "period_s":  # a bound, not just > 0: 5e-324 s made sin(t / period) sin(inf)
+            kw[k] = ctx.number(t, key, where, positive=True, lo=MIN_PERIOD_S)
         elif k == "phase_deg":
             kw["phase_rad"] = math.radians(ctx.number(t, key, where, default=0.0))
         elif k == "t_step_s":
@@ -401,7 +402,7 @@ def _figure8(ctx: _Ctx, t: dict, where: str) -> dict[str, Reference]:
     ctx.known(t, {"type", "size_x_m", "size_y_m", "period_s", "laps"}, where)
     a = ctx.number(t, "size_x_m", where, positive=True, hi=_MAX_ABS["x"])
     b = ctx.number(t, "size_y_m", where, positive=True, hi=_MAX_ABS["y"])
-    period = ctx.number(t, "period_s", where, positive=True)
+    period = ctx.number(t, "period_s", where, positive=True, lo=MIN_PERIOD_S)
     laps = ctx.number(t, "laps", where, default=1.0, positive=True)
     end = period * laps
     return {"x": Reference("sine", amplitude=a / 2, period_s=period, until_s=end),

@@ -108,15 +108,16 @@ class ReceivePolicy:
     # -- verdicts ---------------------------------------------------------------------
     def accept(self, msg, addr=None, link_name: str | None = None) -> str | None:
         """None to accept a parsed pymavlink message, else the (counted) reason."""
-        if addr is not None and self.pin is not None and not self.pin.allows(addr):
-            return self.reject(FOREIGN_ADDRESS, link_name)
-        hdr = getattr(msg, "_header", None)
-        if hdr is None or msg._type == "BAD_DATA":
+        if getattr(msg, "_type", "BAD_DATA") == "BAD_DATA":
             return self.reject(BAD_DATA, link_name)
-        return self._judge(msg, msg._msgbuf, hdr.srcSystem, hdr.srcComponent, hdr.msgId, link_name)
+        return self._frame(msg, getattr(msg, "_msgbuf", b""), addr, link_name)
 
     def accept_frame(self, frame: bytes | bytearray, addr=None, link_name: str | None = None) -> str | None:
         """The same verdict for one raw, CRC-checked MAVLink frame (fast decoders)."""
+        return self._frame(None, frame, addr, link_name)
+
+    def _frame(self, msg, frame, addr, link_name) -> str | None:
+        # ids from the frame itself: pymavlink leaves them unset on messages it does not know
         if addr is not None and self.pin is not None and not self.pin.allows(addr):
             return self.reject(FOREIGN_ADDRESS, link_name)
         n = len(frame)
@@ -127,7 +128,7 @@ class ReceivePolicy:
             sysid, compid, msg_id = frame[3], frame[4], frame[5]
         else:
             return self.reject(BAD_DATA, link_name)
-        return self._judge(None, frame, sysid, compid, msg_id, link_name)
+        return self._judge(msg, frame, sysid, compid, msg_id, link_name)
 
     def check_address(self, addr, link_name: str | None = None) -> str | None:
         """FOREIGN_ADDRESS (counted) when a datagram from addr must be dropped unparsed."""

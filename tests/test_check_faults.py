@@ -127,7 +127,10 @@ def test_the_clean_simulator_passes_every_check_including_the_arm_test_despite_j
     assert failing(result) == set(), describe(result)
     dropouts = [c for c in result.checks if c.name == "pose.dropouts"][0]
     rejected = re.search(r"(\d+) rejected as malformed", dropouts.detail)
-    assert rejected and int(rejected.group(1)) > 0  # the NaN poses were seen and rejected
+    other = re.search(r"(\d+) from other senders dropped", dropouts.detail)
+    # the junk (NaN poses, torn frames) was seen and rejected: parsed and refused, or, with the
+    # pose source pinned to the simulator's address (issue 10), dropped unparsed
+    assert rejected and int(rejected.group(1)) + (int(other.group(1)) if other else 0) > 0
     assert result.exit_code == 0
     names = {c.name for c in result.checks}
     assert {"link.heartbeat_rate", "timesync.rtt_p99", "pose.rate", "pose.forward_form",

@@ -599,8 +599,10 @@ def test_disk_full_flight_goes_on(tmp_path):
     res, csvd, filled, t_full = _disk_full_flight(tmp_path, None)
     out = res.output
     rep = {"rc": res.rc, "filled_bytes": filled, "csv_rows_on_disk": len(csvd.get("t_s", [])),
-           "stdout_mentions_log_loss": "log_write_failed" in out or "flight.csv:" in out
-           or "No space" in out, "summary_on_disk_status": res.summary.get("status"),
+           # the agent's own account of the loss (log_write_failed's text names the file), not a crash
+           "stdout_mentions_log_loss": "log_write_failed" in out or "flight.csv:" in out or "events.jsonl:" in out,
+           "crashed": "agent crashed" in out or "Traceback" in out,
+           "summary_on_disk_status": res.summary.get("status"),
            "summary_on_disk_live": res.summary.get("live"), "wall_s": round(res.wall_s, 1)}
     ok = res.rc == 0
     truth = res.truth
@@ -609,7 +611,7 @@ def test_disk_full_flight_goes_on(tmp_path):
         rep["vehicle_disarmed_on_ground"] = math.isfinite(t_dis) and truth.height_at(t_dis) < 0.1
         ok = ok and rep["vehicle_disarmed_on_ground"]
     # an event says what was lost: where the operator can still read it (the disk is full)
-    ok = ok and rep["stdout_mentions_log_loss"]
+    ok = ok and rep["stdout_mentions_log_loss"] and not rep["crashed"]
     _measured(case, ok, **rep)
     assert ok, (rep, res.describe())
 

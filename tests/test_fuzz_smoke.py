@@ -142,7 +142,12 @@ LAND = b'[[phase]]\nkind = "land"\n'
     MISSION_HEAD + b'[[phase]]\nkind = "track"\nduration_s = 2.0\nx = {type = {a = 1}}\n' + LAND,  # TypeError
     MISSION_HEAD.replace(b'"m"', b'"\xff\xfe"'),  # UnicodeDecodeError
     MISSION_HEAD + b"a = " + b"[" * 3000 + b"]" * 3000 + b"\n",  # RecursionError in tomllib
-], ids=["int-beyond-float", "int-4400-digits", "dict-as-type", "not-utf8", "nested-3000"])
+    MISSION_HEAD + b'[[phase]]\nkind = "track"\nduration_s = 2.0\nx = {type = "sine", amplitude_m = 0.1, '
+                   b'period_s = 5e-324}\n' + LAND,  # sin(inf): ValueError math domain error (atheris found it)
+    MISSION_HEAD + b'[[phase]]\nkind = "track"\nduration_s = 2.0\npath = {type = "figure8", size_x_m = 1.0, '
+                   b'size_y_m = 1.0, period_s = 5e-324}\n' + LAND,  # period / 2 == 0: ZeroDivisionError
+], ids=["int-beyond-float", "int-4400-digits", "dict-as-type", "not-utf8", "nested-3000", "tiny-period",
+        "figure8-tiny-period"])
 def test_mission_loader_refuses_with_mission_error(tmp_path, body):
     from offboard.mission import MissionError, load_mission
     p = tmp_path / "m.toml"

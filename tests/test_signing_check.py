@@ -112,3 +112,29 @@ def test_check_cli_fails_a_vehicle_that_signs_with_another_key(tmp_path):
     assert r.returncode == 1, r.stdout + r.stderr
     assert "link.target" in r.stdout and "link.signing_accepted" in r.stdout
     assert "other key" in r.stdout
+
+
+@pytest.mark.timeout(180)
+def test_check_cli_against_the_signing_builtin_simulator_passes_enforced(tmp_path):
+    launch = pytest.importorskip("simulator.launch")
+    if "signing_key" not in launch.SimConfig.__dataclass_fields__:
+        pytest.skip("this simulator cannot sign")
+    from test_check_faults import CI_OVERLAY
+
+    key = tmp_path / "fleet.key"
+    write_key(key, generate_key())
+    overlay = tmp_path / "ci.toml"
+    overlay.write_text(CI_OVERLAY)
+    out = tmp_path / "report.json"
+    r = fqlsni("--duration", "2", "--signing-key", str(key), "--thresholds", str(overlay), "--json", str(out),
+               timeout=150)
+    import json
+    checks = {c["name"]: c for c in json.loads(out.read_text())}
+    assert checks["link.signing"]["status"] == "PASS", r.stdout
+    assert checks["link.signing_accepted"]["status"] == "PASS" and checks["link.signing_accepted"]["value"] == "enforced"
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_stale_vehicle_timestamps_are_named_not_mistaken_for_another_key():
+    c = evaluate_signing(SigningProbe(True, False, False, 50, 0, {"stale_timestamp": 50}))
+    assert c.status is Status.FAIL and c.value == "stale timestamps"

@@ -30,6 +30,8 @@ def test_soak_criteria_can_fail():
     assert soak.no_trend(flat, 39)
     rising = soak.slope_ci(x, 10 + 0.2 * x + rng.normal(0, 1, x.size))  # +80 % over the soak
     assert rising["lo"] > 0 and not soak.no_trend(rising, 39)
+    falling = soak.slope_ci(x, 30 - 0.2 * x + rng.normal(0, 1, x.size))  # better over time: not a failure
+    assert falling["hi"] < 0 and soak.no_trend(falling, 39) and soak.trend_word(falling, 39) == "falling"
     # a leak: 2 % per warm-up-sized step -> fails the 5 % limit; a flat RSS passes
     lap = {"rows": 1700, "rmse": {"x": 3e-3, "y": 3e-3, "z": 1e-3},
            "legs_rmse": {c: [1e-3, 2e-3, 4e-3, 3e-3] for c in "xyz"}, "late_poses": 5, "compute_mean_ms": 0.3,

@@ -55,7 +55,9 @@ def evaluate_pose(obs: PoseObservation, th: PoseThresholds) -> list[Check]:
                                        th.dropout_fail_fraction),
                             f"{st.dropout_fraction:.1%}", _threshold("pose.dropouts", th),
                             f"{st.dropped} samples missing at the stream's own period; "
-                            f"{obs.rejected} rejected as malformed"))
+                            f"{obs.rejected} rejected as malformed"
+                            + (f"; {obs.dropped_other} from other senders dropped"
+                               if obs.dropped_other else "")))
     frac = st.non_monotonic / n
     mono = (Status.PASS if st.non_monotonic == 0 else
             Status.FAIL if frac > th.non_monotonic_fail_fraction else Status.WARN)

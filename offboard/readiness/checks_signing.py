@@ -87,6 +87,12 @@ def evaluate_signing(p: SigningProbe) -> Check:
                          "the vehicle does not sign: with --signing-key every frame from it but "
                          "HEARTBEAT is dropped. Provision it (fqlsni provision, over a trusted "
                          "link) or run without --signing-key")
+        stale = p.rejects.get("stale_timestamp", 0)
+        if stale and not p.valid_signed_frames:
+            return Check(name, Status.FAIL, "stale timestamps", threshold,
+                         f"{stale} frames signed with our key carry timestamps more than a minute "
+                         "behind our clock (a vehicle without a clock restarts from the timestamp "
+                         "of its last provisioning): provision it again or give it the time")
         if not p.valid_signed_frames:
             failed = f", {bad} other frames rejected" if bad else ""
             return Check(name, Status.FAIL, "other key", threshold,

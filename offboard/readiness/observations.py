@@ -82,6 +82,7 @@ class PoseObservation:
     rejected: int = 0  # samples that did not parse (NaN, bad quaternion)
     age_uncertainty_ms: float = float("nan")  # half the best TIMESYNC RTT
     stamps_in_vehicle_clock: bool = True
+    dropped_other: int = 0  # frames from other senders/systems dropped by the pinned source
 
 
 @dataclass

@@ -90,6 +90,14 @@ class PoseMonitor:
     def rejected(self) -> int:
         return int(getattr(self.source, "bad", 0))
 
+    @property
+    def dropped_other(self) -> int:
+        """Frames from another address or system, dropped by a pinned source (issue 10)."""
+        r = getattr(self.source, "rejections", None)
+        if not isinstance(r, dict):
+            return 0
+        return int(r.get("foreign_address", 0)) + int(r.get("foreign_system", 0))
+
     def observation(self, start_local_s: float, end_local_s: float) -> PoseObservation:
         """The poses that arrived in the window, with ages from the recorder's clock map."""
         with self._lock:
@@ -108,7 +116,8 @@ class PoseMonitor:
             source=self.spec, message_in=self.message_in,
             window_start_local_s=start_local_s, window_end_local_s=end_local_s,
             clock_rate=rate if rate == rate else 1.0, samples=samples, rejected=self.rejected,
-            age_uncertainty_ms=self.recorder.best_rtt_ms() / 2, stamps_in_vehicle_clock=same_clock)
+            age_uncertainty_ms=self.recorder.best_rtt_ms() / 2, stamps_in_vehicle_clock=same_clock,
+            dropped_other=self.dropped_other)
 
     def forwarded_samples(self) -> list[PoseSample]:
         """Every forwarded pose (capture time in the vehicle's clock)."""

@@ -3,7 +3,9 @@
 As PX4's ``MavlinkParametersManager``: the table is ``simulator.px4_params``; INT32 values
 travel bytewise in the float field. A refused value (unknown name, out of range, not
 finite, not an integer) gets a STATUSTEXT and PARAM_VALUE echoes the value still in force.
-A change is logged with its sender (``simulator.event_log``).
+A change is logged with its sender (``simulator.event_log``) and its PARAM_VALUE goes out
+on every link (as PX4's per-link ``send_untransmitted``), so a client on another link sees a
+parameter change under it; an unchanged value is echoed to the requester only.
 """
 
 from __future__ import annotations
@@ -78,9 +80,13 @@ class ParamService:
         except (ParamError, ValueError) as exc:
             v.statustext(SEV_WARNING, str(exc)[:50])
         new = params[name]
+        index = params.index_of[name]
         if new != old:
             v.events.param(name, old, new, sender_of(m, addr))
-        self.send_param(link, params.index_of[name])  # the value now in force
+            for lk in v.links:  # every link hears of the change
+                self.send_param(lk, index)
+        else:
+            self.send_param(link, index)  # the value still in force
 
     def _apply(self, name: str) -> None:
         if name == "MAV_SYS_ID":

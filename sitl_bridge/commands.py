@@ -52,6 +52,9 @@ def _decode_param(value: float, param_type: int) -> float:
     return float(value)
 
 
+decode_param = _decode_param  # public: PARAM_VALUE.param_value -> the parameter's value
+
+
 def _encode_param(value: float, param_type: int) -> float:
     if param_type == mavlink.MAV_PARAM_TYPE_REAL32:
         return float(value)

@@ -339,3 +339,36 @@ def test_setup_signing_is_refused_while_armed(tmp_path):
     assert not v.signing.active and not (tmp_path / "k.key").exists()
     assert v.signing.setup_results == {"rejected_armed": 1}
     v.close()
+
+
+def test_a_parameter_changed_on_one_link_is_announced_on_every_link():
+    """PX4 sends a changed parameter's PARAM_VALUE on all its links: an agent on the offboard
+    link hears of a PARAM_SET made through the GCS link (issue 10: it never noticed)."""
+    import socket
+
+    from simulator.__main__ import vehicle_config
+    from simulator.vehicle import SimVehicle
+    off, gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    for s in (off, gcs):
+        s.bind(("127.0.0.1", 0))
+        s.settimeout(1.0)
+    v = SimVehicle(vehicle_config(SimConfig(offboard_port=off.getsockname()[1], vehicle_port=0,
+                                            gcs_port=gcs.getsockname()[1], pose_port=0)))
+    mav = M.MAVLink(None, 255, 190)
+    for value in (0.3, 0.3):  # the second PARAM_SET changes nothing: echoed to the GCS link only
+        frame = mav.param_set_encode(1, 1, b"COM_OF_LOSS_T", value, M.MAV_PARAM_TYPE_REAL32).pack(mav)
+        v.receive_datagram(frame, ("127.0.0.1", gcs.getsockname()[1]), v.links[1])
+
+    def values(sock):
+        p, out = M.MAVLink(None), []
+        sock.settimeout(0.3)
+        while True:
+            try:
+                data = sock.recv(65535)
+            except socket.timeout:
+                return out
+            out += [round(m.param_value, 3) for m in p.parse_buffer(data) or [] if m.get_type() == "PARAM_VALUE"]
+    assert values(off) == [0.3] and values(gcs) == [0.3, 0.3]
+    v.close()
+    off.close()
+    gcs.close()

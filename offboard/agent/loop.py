@@ -129,7 +129,7 @@ class Agent(SupervisionMixin, RecordingMixin):
         self._next_summary_wall = 0.0
         self._link_lost_wall = math.nan
         self._param_sub = None
-        self._params_read: dict[str, float] = {}
+        self._params_set: dict[str, float] = {}  # name -> value the agent itself set
         self._touchdown_planned = False
         self._log_error_reported = False
         self._rejections_reported: dict = {}

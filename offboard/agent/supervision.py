@@ -18,6 +18,7 @@ from offboard.agent.monitors import Sample
 from offboard.agent.preflight import LAND_VALUE, offboard_loss_outcome
 from offboard.control.translational_fl import quat_from_euler
 from offboard.mission import RefPoint
+from sitl_bridge.commands import decode_param
 
 # results after which a mode change or arming is worth asking again (vehicle not ready yet)
 TRANSIENT = (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_DENIED)
@@ -49,7 +50,7 @@ class SupervisionMixin:
         hold_s = self.mission.authority.hold_s
         self._event("authority_lost", f"{trip}: {self.monitor.detail}; holding {hold_s:g} s, then landing",
                     monitor=trip)
-        self._fail("lost_control", trip, f"{trip}: {self.monitor.detail}")
+        self._fail("lost_control", trip, self.monitor.detail)
         self._authority_hold = (t, hold_s)
         if self._land_override is None:
             self._start_agent_land(t, s, hold_s=hold_s)
@@ -221,6 +222,7 @@ class SupervisionMixin:
             except Exception as exc:
                 self._abort(0.0, f"could not set COM_OBL_RC_ACT = 4 (Land): {exc}")
                 return
+            self._params_set["COM_OBL_RC_ACT"] = got  # its late echoes are not a change under us
             self._event("param_set", f"COM_OBL_RC_ACT = {got:g} (Land), was {act}")
             return
         if mode == "allow":
@@ -236,12 +238,18 @@ class SupervisionMixin:
             self._param_sub = self.link.subscribe("PARAM_VALUE", maxsize=64)
 
     def _drain_params(self) -> None:
+        """A PARAM_VALUE the agent did not cause: someone changed a parameter under it (PX4
+        broadcasts a change on every link). The echo of the agent's own PARAM_SET is not one."""
         sub = self._param_sub
         if sub is None:
             return
         while (m := sub.get(0.0)) is not None:
             name = m.param_id.decode(errors="replace") if isinstance(m.param_id, bytes) else str(m.param_id)
             name = name.split("\x00", 1)[0]
+            value = decode_param(m.param_value, m.param_type)
+            if self._params_set.get(name) == value:
+                continue
+            self._params_set.pop(name, None)
             self.counts["params_changed"] = self.counts.get("params_changed", 0) + 1
-            self._event("param_changed", f"{name} = {m.param_value:g} (PARAM_VALUE the agent did not ask for)",
-                        param=name, sender=m.get_srcSystem())
+            self._event("param_changed", f"{name} = {value:g} (PARAM_VALUE the agent did not ask for)",
+                        param=name, value=value, sender=m.get_srcSystem())

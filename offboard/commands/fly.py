@@ -215,7 +215,8 @@ def run(args) -> int:
                 plots = plot_flight(agent.log.csv_path, log_dir, f"{mission.name} / {controller} / {setpoint}")
             except Exception as exc:  # plots never cost the flight's result
                 console.print(f"[yellow]plots failed: {exc}[/]")
-    console.print(metrics_table(summary))
+    if summary.get("metrics"):
+        console.print(metrics_table(summary))
     c = summary["counts"]
     tm = summary["timing"]
     verdict = summary.get("verdict") or {}

@@ -23,9 +23,10 @@ Measured, and judged (exit 0 only when all hold):
   on a shared machine it follows the other processes' load (the 1-minute load average per
   lap is printed with its own trend and the correlation).
 * every lap's RMSE x/y/z within the first lap's spread: lap 1 is cut into its four legs
-  (4.25 s each); its spread is [min, max] of the legs' RMSE. A lap passes when its RMSE lies
-  in [0.8 min, 1.2 max] (a whole lap averages its four legs, so an unchanged flight lands
-  inside the legs' range; 20 % for lap-to-lap noise).
+  (4.25 s each); its spread is [min, max] of the legs' RMSE, the band [0.8 min, 1.2 max] (a
+  whole lap averages its four legs, so an unchanged flight lands inside the legs' range; 20 %
+  for lap-to-lap noise). A lap above the band (worse than every part of lap 1) fails the
+  soak; laps below it (better, e.g. the learning at work) are counted and printed.
 Prints the figures and the machine; --json FILE writes them.
 """
 
@@ -292,18 +293,22 @@ def analyse(run: dict, laps: list[dict], warmup_laps: int, speed: float) -> dict
                                           if ok.sum() > 2 and np.ptp(loads[ok]) > 0 and np.ptp(vals[ok]) > 0 else math.nan)
     # laps inside the first lap's spread
     spread = {}
-    out_of_band = []
+    out_of_band = []  # (lap, channel, rmse): above the band (worse than every leg of lap 1 + 20 %)
+    better = []  # below the band: better than every leg of lap 1 - 20 % (reported, not failed)
     if flown:
         first = flown[0]
         for c in "xyz":
             legs = [v for v in first["legs_rmse"][c] if math.isfinite(v)]
             lo, hi = min(legs), max(legs)
+            vals = np.asarray([lp["rmse"][c] for lp in flown])
             spread[c] = {"first_lap_rmse": first["rmse"][c], "legs_min": lo, "legs_max": hi,
-                         "band": [0.8 * lo, 1.2 * hi],
-                         "laps_min": min(lp["rmse"][c] for lp in flown), "laps_max": max(lp["rmse"][c] for lp in flown)}
+                         "band": [0.8 * lo, 1.2 * hi], "laps_min": float(vals.min()), "laps_max": float(vals.max()),
+                         "laps_p5_p50_p95": [float(v) for v in np.percentile(vals, [5, 50, 95])]}
             for lp in flown:
-                if not (0.8 * lo <= lp["rmse"][c] <= 1.2 * hi):
+                if lp["rmse"][c] > 1.2 * hi:
                     out_of_band.append((lp["lap"], c, round(lp["rmse"][c], 5)))
+                elif lp["rmse"][c] < 0.8 * lo:
+                    better.append((lp["lap"], c, round(lp["rmse"][c], 5)))
     s = run["summary"]
     completed = run["rc"] == 0 and s.get("status") == "completed" and len(flown) == len(laps)
     verdict = {
@@ -314,11 +319,15 @@ def analyse(run: dict, laps: list[dict], warmup_laps: int, speed: float) -> dict
     }
     verdict["all"] = bool(completed and verdict["memory_ok"] and verdict["no_trend"] and verdict["laps_in_spread"])
     c = s.get("counts", {})
+    pts = [(sm["wall_s"], sm["mission_s"]) for sm in samples if sm.get("mission_s") and "wall_s" in sm]
+    achieved = (float(np.polyfit([p[0] for p in pts], [p[1] for p in pts], 1)[0]) if len(pts) > 3
+                else (run.get("sim_stats") or {}).get("achieved_speed"))
     return {"verdict": verdict, "memory": mem, "trends": trends, "spread": spread, "out_of_band": out_of_band[:20],
-            "n_out_of_band": len(out_of_band), "laps_flown": len(flown), "laps_planned": len(laps),
+            "n_out_of_band": len(out_of_band), "better_than_band": better[:20], "n_better_than_band": len(better),
+            "laps_flown": len(flown), "laps_planned": len(laps),
             "flight": {"rc": run["rc"], "status": s.get("status"), "verdict": s.get("verdict"),
                        "flight_s": s.get("flight_s"), "wall_s": round(run["wall_s"], 1),
-                       "achieved_speed": (run.get("sim_stats") or {}).get("achieved_speed"),
+                       "achieved_speed": round(achieved, 3) if achieved else None,  # mission s per wall s
                        "periods": c.get("periods"), "late_poses": c.get("late_poses"),
                        "late_fraction": (c.get("late_poses", 0) / c["periods"]) if c.get("periods") else None,
                        "overruns": c.get("overruns"), "rows_dropped": c.get("rows_dropped"),
@@ -362,10 +371,13 @@ def report(res: dict) -> str:
                      + (f" (correlation with the machine's load {corr:+.2f})" if corr is not None and math.isfinite(corr) else "")
                      + ("" if name != "load1" else " (the machine, not judged)"))
     for c, sp in res["spread"].items():
+        p5, p50, p95 = sp.get("laps_p5_p50_p95", [math.nan] * 3)
         lines.append(f"  rmse {c}: first lap {1000 * sp['first_lap_rmse']:.2f} mm, its legs "
-                     f"{1000 * sp['legs_min']:.2f}..{1000 * sp['legs_max']:.2f} mm; all laps "
-                     f"{1000 * sp['laps_min']:.2f}..{1000 * sp['laps_max']:.2f} mm")
-    lines.append(f"  laps outside the first lap's spread: {res['n_out_of_band']} {res['out_of_band'][:6]}")
+                     f"{1000 * sp['legs_min']:.2f}..{1000 * sp['legs_max']:.2f} mm (band {1000 * sp['band'][0]:.2f}.."
+                     f"{1000 * sp['band'][1]:.2f}); all laps {1000 * sp['laps_min']:.2f}..{1000 * sp['laps_max']:.2f} mm, "
+                     f"p5/p50/p95 {1000 * p5:.2f}/{1000 * p50:.2f}/{1000 * p95:.2f} mm")
+    lines.append(f"  lap RMSEs above the first lap's spread (worse): {res['n_out_of_band']} {res['out_of_band'][:6]}; "
+                 f"below it (better): {res.get('n_better_than_band', 0)} {res.get('better_than_band', [])[:4]}")
     lines.append(f"  verdict: {v}")
     return "\n".join(lines)
 
@@ -380,7 +392,23 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=None, help="output directory (default runs/soak-<time>)")
     p.add_argument("--json", default=None, help="write the figures to this file")
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--reanalyse", metavar="JSON", default=None,
+                   help="judge a saved run again (its --json file and its flight.csv), no flight")
     a = p.parse_args(argv)
+    if a.reanalyse:
+        old_res = json.loads(Path(a.reanalyse).read_text())
+        log_dir = Path(old_res["out"]) / "log"
+        laps = old_res["laps_planned"]
+        run = {"rc": old_res["flight"]["rc"], "wall_s": old_res["flight"]["wall_s"], "samples": old_res["samples"],
+               "summary": json.loads((log_dir / "summary.json").read_text()), "sim_stats": {}}
+        laps_m = per_lap(log_dir / "flight.csv", laps)
+        warm = a.warmup_laps if a.warmup_laps is not None else max(1, round(0.1 * laps))
+        res = analyse(run, laps_m, warm, old_res["speed"])
+        res.update(machine=old_res["machine"], laps=laps_m, samples=old_res["samples"], out=old_res["out"])
+        print(report(res), flush=True)
+        if a.json:
+            Path(a.json).write_text(json.dumps(res, indent=1, default=lambda o: None if isinstance(o, float) else str(o)))
+        return 0 if res["verdict"]["all"] else 1
     laps = a.laps or max(1, math.ceil(a.minutes * 60.0 / LAP_S))
     warm = a.warmup_laps if a.warmup_laps is not None else max(1, round(0.1 * laps))
     out = Path(a.out) if a.out else REPO / "runs" / time.strftime("soak-%Y%m%d-%H%M%S")

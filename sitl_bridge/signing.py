@@ -106,6 +106,8 @@ except ImportError:
         _sha256 = hashlib.sha256
 
 
+MAX_TIMESTAMP_10US = (1 << 48) - 1  # a signature carries 48 bits of 10 us since 2015-01-01
+
 class SigningKeyError(ValueError):
     """A key file is missing, malformed, or readable by others; the message says which."""
 
@@ -276,6 +278,7 @@ class SetupSigningResult(str, Enum):
     REJECTED_ARMED = "rejected_armed"
     NOT_FOR_US = "not_for_us"  # addressed to another system/component
     STORAGE_ERROR = "storage_error"
+    BAD_TIMESTAMP = "bad_timestamp"  # initial_timestamp beyond the 48 bits a signature carries
 
 
 # --- the signing state ---------------------------------------------------------------
@@ -316,14 +319,14 @@ class SigningState:
 
     @tx_timestamp_10us.setter
     def tx_timestamp_10us(self, value: int) -> None:
-        if value > self._tx:
+        if self._tx < value <= MAX_TIMESTAMP_10US:
             self._tx = int(value)
             self._dirty = True
 
     def next_timestamp_10us(self) -> int:
         """Take the timestamp for one outgoing frame (strictly increasing)."""
         with self._lock:
-            ts = self.tx_timestamp_10us
+            ts = min(self.tx_timestamp_10us, MAX_TIMESTAMP_10US)
             self._tx = ts + 1
             self._dirty = True
             return ts
@@ -398,6 +401,8 @@ class SigningState:
             return SetupSigningResult.REJECTED_ARMED
         key = bytes(msg.secret_key)
         ts = int(msg.initial_timestamp)
+        if not 0 <= ts <= MAX_TIMESTAMP_10US:  # the field is 64-bit, a signature's timestamp 48-bit
+            return SetupSigningResult.BAD_TIMESTAMP
         if len(key) != KEY_LEN:
             key = key.ljust(KEY_LEN, b"\x00")[:KEY_LEN]  # pymavlink strips trailing zero bytes
         if is_blank(key, ts):
@@ -418,6 +423,8 @@ class SigningState:
         """Replace the key in memory (None: signing off); the stream table starts empty."""
         if key is not None and len(key) != KEY_LEN:
             raise SigningKeyError(f"a signing key is {KEY_LEN} bytes")
+        if not 0 <= initial_timestamp_10us <= MAX_TIMESTAMP_10US:
+            raise SigningKeyError(f"a signing timestamp is 48 bits (0..{MAX_TIMESTAMP_10US})")
         self._set_key(key, initial_timestamp_10us)
 
     def _set_key(self, key: bytes | None, ts: int) -> None:
@@ -454,6 +461,8 @@ class SigningState:
             if not isinstance(data, dict) or data.get("version") != TIMESTAMP_FILE_VERSION:
                 raise ValueError("unknown format")
             tx = int(data.get("tx_timestamp_10us", 0))
+            if not 0 <= tx <= MAX_TIMESTAMP_10US + 1:
+                raise ValueError(f"tx_timestamp_10us {tx} is beyond 48 bits")
             streams = {}
             for name, ts in dict(data.get("streams", {})).items():
                 s, c, lnk = (int(v) for v in str(name).split("/"))
@@ -527,6 +536,8 @@ class BoundSigning(mavlink.MAVLinkSigning):
         now = int((st._clock() - MAVLINK_EPOCH_UNIX_S) * TIMESTAMP_UNITS_PER_S)
         if now > ts:
             ts = now
+        if ts > MAX_TIMESTAMP_10US:  # never wraps: 48 bits of 10 us last until the year 2104
+            ts = MAX_TIMESTAMP_10US
         st._tx = ts + 1
         st._dirty = True
         buf = frame + _LINK_TS.pack(self.link_id, ts)[:7]

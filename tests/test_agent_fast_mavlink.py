@@ -54,10 +54,10 @@ def test_attitude_and_rates_targets_match_pymavlink_bytes():
     assert ref.sink.out == fast.sink.out
 
 
-def test_signed_links_fall_back_to_pymavlink():
+def test_signed_links_sign_the_hand_packed_frames_too():
     link = _Link()
     link.mav.signing.secret_key = bytes(32)
     link.mav.signing.sign_outgoing = True
     link.mav.signing.link_id = 1
     link.send(AttitudeTargetPacker(1, 1).set_attitude((1.0, 0.0, 0.0, 0.0), 0.5, 7))
-    assert link.sink.out[-1][2] & M.MAVLINK_IFLAG_SIGNED  # signed by pymavlink
+    assert link.sink.out[-1][2] & M.MAVLINK_IFLAG_SIGNED  # signed on the fast path (pymavlink signing object)

@@ -9,6 +9,7 @@ to the agent's pose port, and records everything it receives.
 from __future__ import annotations
 
 import socket
+import struct
 import textwrap
 import threading
 import time
@@ -118,9 +119,15 @@ class PX4Peer:
                     self.armed = False
             self.mav.command_ack_send(m.command, r)
         elif t == "PARAM_REQUEST_READ":
-            self.mav.param_value_send(b"MPC_THR_HOVER", 0.45, mavlink.MAV_PARAM_TYPE_REAL32, 1, 0)
+            name = m.param_id.split("\x00")[0] if isinstance(m.param_id, str) else m.param_id.decode()
+            if name == "COM_OBL_RC_ACT":  # Land, as the agent requires before arming; INT32 bytewise
+                wire = struct.unpack("<f", struct.pack("<i", self.obl_rc_act))[0]
+                self.mav.param_value_send(b"COM_OBL_RC_ACT", wire, mavlink.MAV_PARAM_TYPE_INT32, 2, 1)
+            else:
+                self.mav.param_value_send(b"MPC_THR_HOVER", 0.45, mavlink.MAV_PARAM_TYPE_REAL32, 2, 0)
 
     refuse_arm_in_offboard = False
+    obl_rc_act = 4
 
     def received(self, mtype, pred=lambda m: True):
         return [(t, m) for t, m in list(self.log) if m.get_type() == mtype and pred(m)]
@@ -250,7 +257,7 @@ def test_pose_loss_holds_then_hands_over_to_auto_land(rig):
     held = [m for t, m in peer.received("SET_ATTITUDE_TARGET") if t_cut + 0.25 < t < lands[0][0]]
     assert held and all(abs(m.q[1]) < 1e-6 and abs(m.q[2]) < 1e-6 for m in held)
     assert all(m.thrust == pytest.approx(0.45, abs=0.05) for m in held)
-    assert s["status"] == "released" and s["counts"]["late_poses"] > 10
+    assert s["status"] == "failsafe" and s["verdict"]["cause"] == "pose_lost" and s["counts"]["late_poses"] > 10
 
 
 def test_vehicle_leaving_offboard_is_noticed_and_landed(rig):
@@ -270,7 +277,7 @@ def test_vehicle_leaving_offboard_is_noticed_and_landed(rig):
     # no more setpoints once handed back
     late = [t for t, _ in peer.received("SET_ATTITUDE_TARGET") if t > lands[0][0] + 0.1]
     assert not late
-    assert s["status"] == "released"
+    assert s["status"] == "failsafe" and s["verdict"]["cause"] == "offboard_lost" and s["exit_code"] == 4
 
 
 def test_refused_offboard_aborts_before_takeoff_with_reason(rig):
@@ -280,8 +287,8 @@ def test_refused_offboard_aborts_before_takeoff_with_reason(rig):
     th, out = run_agent(agent)
     th.join(20)
     s = out["summary"]
-    assert s["status"] == "aborted"
-    assert "MAV_RESULT_TEMPORARILY_REJECTED" in s["error"]
+    assert s["status"] == "refused" and s["exit_code"] == 6
+    assert "MAV_RESULT_TEMPORARILY_REJECTED" in s["error"] and "not ready" in s["error"]
     assert "command_retry" in events(s)
     assert not peer.armed
 

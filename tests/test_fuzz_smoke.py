@@ -22,9 +22,7 @@ N_TOML = 1500
 # Open bugs the fuzzer found in code other helpers own (reported; docs/fuzzing.md "Findings").
 # The smoke tolerates exactly these keys; test_known_open_findings_still_reproduce fails once
 # one is fixed, so that it is then removed here.
-KNOWN_OPEN = {
-    "violation: signing timestamp moved beyond 48 bits (SETUP_SIGNING.initial_timestamp)",
-}
+KNOWN_OPEN: set[str] = set()  # findings not fixed yet (their reproducers must still fail)
 
 
 def _run(name: str, n: int, tmp_path: Path, seed: int = 3) -> H.RunResult:
@@ -176,9 +174,12 @@ def test_scenario_loader_refuses_with_value_error(tmp_path, body):
     assert str(p) in str(ei.value)
 
 
-def test_known_open_findings_still_reproduce(tmp_path):
-    """The open bugs of KNOWN_OPEN, from their reproducer inputs: when one is fixed this
-    fails, and it is to be removed from KNOWN_OPEN (and docs/fuzzing.md)."""
+def test_setup_signing_beyond_48_bits_is_refused(tmp_path):
+    """Found by the fuzzer (docs/fuzzing.md, finding 9): a SETUP_SIGNING whose uint64
+    initial_timestamp is beyond the 48 bits a signature carries used to push the signing
+    clock to 2^62 (every new stream then stale, our own timestamps wrapped). Now refused."""
+    from sitl_bridge.signing import MAX_TIMESTAMP_10US, SetupSigningResult, SigningConfig, SigningState
+
     M = H._mav()
     t = H.SimTarget()
     try:
@@ -187,4 +188,9 @@ def test_known_open_findings_still_reproduce(tmp_path):
         notes = {f"{k}: {key}" for k, key, _ in t.pop_notes()}
     finally:
         t.close()
-    assert notes & KNOWN_OPEN == KNOWN_OPEN, "fixed? remove it from KNOWN_OPEN and docs/fuzzing.md"
+    assert not {n for n in notes if "48 bits" in n}, notes
+    st = SigningState(SigningConfig(None))
+    msg = M.MAVLink_setup_signing_message(1, 1, list(bytes(range(1, 33))), 2**62)
+    assert st.handle_setup_signing(msg, signed=False, armed=False, own_sysid=1, own_compid=1) \
+        == SetupSigningResult.BAD_TIMESTAMP and not st.active
+    assert st.next_timestamp_10us() <= MAX_TIMESTAMP_10US

@@ -122,6 +122,15 @@ class RecordingMixin:
             self._rejections_reported = now
             self._event("rejected_input", "; ".join(f"{k}: {v}" for k, v in now.items() if v), totals=now)
 
+    def _link_stats(self) -> dict | None:
+        """The vehicle link's receive statistics: port, pinned peer, accepted, rejected by
+        reason, signing (sitl_bridge.connection.Link.rx_stats)."""
+        stats = getattr(self.link, "rx_stats", None)
+        try:
+            return stats() if stats is not None else None
+        except Exception as exc:  # statistics never cost the summary
+            return {"error": str(exc)}
+
     def rejections(self) -> dict:
         """Every rejected input, by port and reason (summary.json, docs/security.md)."""
         out = {"pose_gate": {k: v for k, v in self.gate.counts.items() if v}}
@@ -150,6 +159,7 @@ class RecordingMixin:
             "exit_code": self.verdict.exit_code, "verdict": self.verdict.as_dict(), "live": live,
             "phase": self.phase, "error": self.error, "metrics": metrics, "events": self.log.events,
             "rejections": self.rejections(),
+            "vehicle_link": self._link_stats(),
             "authority": {"tripped": self.monitor.tripped, "longest_run_s": dict(self.monitor.worst)},
             "log": {"error": self.log.counters.error, "flush_failures": self.log.counters.flush_failures,
                     "events_dropped": self.log.counters.events_dropped,

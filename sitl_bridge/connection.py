@@ -367,9 +367,14 @@ class Link(CommandsMixin):
 
     def _rx_loop(self) -> None:
         try:
+            transport = self._transport
             while not self._stop.is_set():
-                data, addr = self._transport.read_from(0.1)
+                foreign = getattr(transport, "foreign_datagrams", 0)
+                data, addr = transport.read_from(0.1)
                 if not data:
+                    quiet = self.quiet
+                    if quiet is not None and getattr(transport, "foreign_datagrams", 0) != foreign:
+                        quiet.hold()  # a flood from other senders must not take the period's CPU either
                     continue
                 self._rx_ns = time.monotonic_ns()
                 self._rx_addr = addr

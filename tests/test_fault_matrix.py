@@ -591,6 +591,9 @@ def _disk_full_flight(tmp_path, free_after_s: float | None):
             r.sim.stop()
             res = r.result(rc)
             csvd = res.csv()
+            lines = (mnt / "log" / "flight.csv").read_text(errors="replace").splitlines()
+            n = len(lines[0].split(",")) if lines else 0
+            res.extra["torn_csv_lines"] = sum(1 for ln in lines[1:] if len(ln.split(",")) != n)
     return res, csvd, filled, t_full
 
 
@@ -603,7 +606,8 @@ def test_disk_full_flight_goes_on(tmp_path):
            "stdout_mentions_log_loss": "log_write_failed" in out or "flight.csv:" in out or "events.jsonl:" in out,
            "crashed": "agent crashed" in out or "Traceback" in out,
            "summary_on_disk_status": res.summary.get("status"),
-           "summary_on_disk_live": res.summary.get("live"), "wall_s": round(res.wall_s, 1)}
+           "summary_on_disk_live": res.summary.get("live"), "wall_s": round(res.wall_s, 1),
+           "torn_csv_lines": res.extra.get("torn_csv_lines")}
     ok = res.rc == 0
     truth = res.truth
     if truth is not None and truth.rows:
@@ -627,7 +631,8 @@ def test_disk_full_transient_is_reported_in_the_summary(tmp_path):
     gaps = [round(b - a, 3) for a, b in zip(t, t[1:]) if b - a > 0.1]
     rep = {"rc": res.rc, "status": s.get("status"), "live": s.get("live"), "log": log,
            "rows": c.get("rows"), "rows_written": c.get("rows_written"), "rows_dropped": c.get("rows_dropped"),
-           "csv_rows_on_disk": len(t), "csv_gaps_s": gaps, "event": ev[0]["detail"] if ev else None}
+           "csv_rows_on_disk": len(t), "csv_gaps_s": gaps, "event": ev[0]["detail"] if ev else None,
+           "torn_csv_lines": res.extra.get("torn_csv_lines")}
     lost_rows = (c.get("rows", 0) - len(t))
     rep["rows_missing_from_csv"] = lost_rows
     ok = (res.rc == 0 and s.get("status") == "completed" and s.get("live") is False and bool(ev)

@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 from simulator.event_log import sender_of  # noqa: E402
 from simulator.firmware import ACCEPTED, DENIED, FAILED, FORCE_DISARM_MAGIC, UNSUPPORTED  # noqa: E402
-from simulator.mavlink_link import Address, Link, addressed_to_us  # noqa: E402
+from simulator.mavlink_link import Address, Link, for_vehicle  # noqa: E402
 
 if TYPE_CHECKING:
     from simulator.vehicle import SimVehicle
@@ -43,11 +43,7 @@ class CommandHandler:
         self.run(m.command, params, link, m, addr)
 
     def _for_us(self, m) -> bool:
-        cfg = self.v.cfg
-        if addressed_to_us(cfg.sysid, cfg.compid, m.target_system, m.target_component):
-            return True
-        self.v.rx.foreign += 1
-        return False
+        return for_vehicle(self.v, m)
 
     def _ack(self, link: Link, command: int, result: int, m, param2: int = 0) -> None:
         self.v.linkset.send(link, M.MAVLink_command_ack_message(command, result, 0, param2, m.get_srcSystem(),

@@ -57,6 +57,15 @@ def addressed_to_us(sysid: int, compid: int, target_system: int, target_componen
     return target_component is None or target_component in (0, compid)
 
 
+def for_vehicle(vehicle, m) -> bool:
+    """Whether a targeted message is for this vehicle; one that is not is counted as foreign."""
+    cfg = vehicle.cfg
+    if addressed_to_us(cfg.sysid, cfg.compid, m.target_system, m.target_component):
+        return True
+    vehicle.rx.foreign += 1
+    return False
+
+
 class Link:
     """One MAVLink channel: a socket, its encoder and parser, its streams, its client."""
 

@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 from simulator.event_log import sender_of  # noqa: E402
 from simulator.firmware import SEV_INFO, SEV_WARNING  # noqa: E402
-from simulator.mavlink_link import Address, Link, addressed_to_us  # noqa: E402
+from simulator.mavlink_link import Address, Link, for_vehicle  # noqa: E402
 from simulator.px4_params import ParamError, decode_value, encode_value  # noqa: E402
 
 if TYPE_CHECKING:
@@ -39,11 +39,7 @@ class ParamService:
         self.v = vehicle
 
     def _for_us(self, m) -> bool:
-        cfg = self.v.cfg
-        if addressed_to_us(cfg.sysid, cfg.compid, m.target_system, m.target_component):
-            return True
-        self.v.rx.foreign += 1
-        return False
+        return for_vehicle(self.v, m)
 
     def handle_param_request_list(self, m, addr: Address, link: Link) -> None:
         if not self._for_us(m):

@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import common as M  # noqa: E402
 from simulator.attitude_control import q_from_euler, q_normalise, q_rotate  # noqa: E402
 from simulator.estimator import VisionSample  # noqa: E402
 from simulator.firmware import SEV_WARNING, AttitudeSetpoint, PositionSetpoint  # noqa: E402
-from simulator.mavlink_link import Address, Link, addressed_to_us  # noqa: E402
+from simulator.mavlink_link import Address, Link, for_vehicle  # noqa: E402
 
 if TYPE_CHECKING:
     from simulator.vehicle import SimVehicle
@@ -69,11 +69,7 @@ class MavlinkReceiver:
             h(m, addr, link)
 
     def _for_us(self, m) -> bool:
-        cfg = self.v.cfg
-        if addressed_to_us(cfg.sysid, cfg.compid, m.target_system, m.target_component):
-            return True
-        self.v.rx.foreign += 1
-        return False
+        return for_vehicle(self.v, m)
 
     # ------------------------------------------------------------------ offboard setpoints
     def handle_set_attitude_target(self, m, addr: Address, link: Link) -> None:

@@ -100,16 +100,13 @@ class TruthLog:
         self.write_errors += 1
         if self.write_errors == 1:
             print(f"[sim] truth log {self.path}: {exc}; not written any more", file=sys.stderr, flush=True)
-        for f in (self._csv, self._events):
-            try:
-                if f is not None:
-                    f.close()
-            except (OSError, ValueError):
-                pass
-        self._csv = self._events = None
+        self._close_files()
 
     def close(self) -> None:
         self.flush()
+        self._close_files()
+
+    def _close_files(self) -> None:
         for f in (self._csv, self._events):
             try:
                 if f is not None:

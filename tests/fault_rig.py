@@ -614,14 +614,6 @@ def event_names(events: list[dict]) -> list[str]:
     return [e.get("event") for e in events]
 
 
-def first_event(events: list[dict], name: str, after_t: float = -math.inf) -> dict | None:
-    for e in events:
-        t = e.get("t_s")
-        if e.get("event") == name and (t is None or t >= after_t):
-            return e
-    return None
-
-
 # ----------------------------------------------------------------------------- truth log
 @dataclass
 class Truth:
@@ -650,16 +642,6 @@ class Truth:
             if t0 <= t <= t1 and (not out or out[-1] != m):
                 out.append(m)
         return out
-
-    def events_named(self, *words: str) -> list[dict]:
-        return [e for e in self.events if any(w in (e.get("event", "") + " " + str(e.get("detail", ""))).lower()
-                                              for w in words)]
-
-    def first_event(self, *words: str, after_t: float = -math.inf) -> dict | None:
-        for e in self.events_named(*words):
-            if (e.get("t_s") or 0.0) >= after_t:
-                return e
-        return None
 
     def armed_at(self, t_s: float) -> bool | None:
         t, a = self.column("t_s"), self.column("armed")

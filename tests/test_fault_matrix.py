@@ -415,10 +415,9 @@ def test_link_loss_half_second(shared_flight):
     truth = res.truth
     if truth is not None and truth.rows:
         w0, w1 = _window(f)
-        rep["vehicle_failsafe"] = bool(truth.first_event("failsafe", after_t=w0 - 0.1))
-        modes = {m for t, m in zip(truth.column("t_s"), truth.column("mode")) if w0 <= t <= w1 + 1.0}
-        rep["vehicle_modes"] = sorted(modes)
-        ok = ok and not rep["vehicle_failsafe"] and modes == {"OFFBOARD"}
+        rep["vehicle_failsafe"] = truth.first("failsafe", w0 - 0.1) is not None
+        rep["vehicle_modes"] = truth.modes_between(w0, w1 + 1.0)
+        ok = ok and not rep["vehicle_failsafe"] and rep["vehicle_modes"] == ["OFFBOARD"]
     _measured(case, ok, **rep)
     assert ok, (rep, res.describe())
 

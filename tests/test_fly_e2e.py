@@ -152,8 +152,8 @@ EXTERNAL = os.environ.get("FQLSNI_PX4_URL") or os.environ.get("FQLSNI_EXTERNAL_U
 def test_external_endpoint_hover(tmp_path):
     """docs/px4_sitl.md: start PX4 SITL (SIH or Gazebo), then FQLSNI_PX4_URL=... pytest -m external."""
     rc = main(["fly", "hover", "--connect", EXTERNAL, "--pose", os.environ.get("FQLSNI_PX4_POSE", "vehicle"),
-               "--speed", os.environ.get("FQLSNI_PX4_SPEED", "1"), "--no-live", "--no-plots",
-               "--log", str(tmp_path)])
+               "--speed", os.environ.get("FQLSNI_PX4_SPEED", "1"), "--offboard-loss-land",
+               "--command-retry", "60", "--no-live", "--no-plots", "--log", str(tmp_path)])
     s = json.loads(Path(tmp_path, "summary.json").read_text())
     assert rc == 0, s["events"]
     assert s["status"] == "completed"

@@ -22,18 +22,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from offboard.control.translational_fl import quat_angle_rad
 from offboard.mission import Authority, Limits
 
 MONITORS = ("thrust_saturation", "tilt_saturation", "attitude_not_following", "ground_contact",
             "tracking_error")
 SAT_EPS = 1e-3  # a command within this of a limit is at the limit
 AIRBORNE_H_M = 0.15
-
-
-def quat_angle_rad(q0, q1) -> float:
-    """Rotation angle between two unit quaternions (w, x, y, z)."""
-    d = abs(q0[0] * q1[0] + q0[1] * q1[1] + q0[2] * q1[2] + q0[3] * q1[3])
-    return 2.0 * math.acos(min(1.0, d))
 
 
 @dataclass

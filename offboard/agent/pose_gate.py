@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from offboard.control.translational_fl import quat_angle_rad
 from sitl_bridge.mocap import Pose
 
 REASONS = ("nonfinite", "not_newer", "time_backwards", "time_future", "position_jump",
@@ -48,12 +49,6 @@ class PoseGateConfig:
     att_margin_rad: float = math.radians(5.0)
     acquire_n: int = 5
     acquire_gap_s: float = 0.2
-
-
-def _angle_between(q0, q1) -> float:
-    """Rotation angle (rad) between two unit quaternions (w, x, y, z)."""
-    d = abs(sum(a * b for a, b in zip(q0, q1)))
-    return 2.0 * math.acos(min(1.0, d))
 
 
 @dataclass
@@ -115,7 +110,7 @@ class PoseGate:
         err = math.dist(pose.pos_ned_m, pos_ref)
         if err > c.pos_margin_m + c.vel_margin_m_s * dt + 0.5 * c.acc_max_m_s2 * dt * dt:
             return "position_jump"
-        if _angle_between(pose.quat_wxyz, quat_ref) > c.att_margin_rad + c.rate_max_rad_s * dt:
+        if quat_angle_rad(pose.quat_wxyz, quat_ref) > c.att_margin_rad + c.rate_max_rad_s * dt:
             return "attitude_jump"
         return None
 

@@ -63,6 +63,12 @@ def euler_from_quat(q) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
+def quat_angle_rad(q0, q1) -> float:
+    """Rotation angle (rad, 0..pi) between two unit quaternions (w, x, y, z), either sign."""
+    d = abs(q0[0] * q1[0] + q0[1] * q1[1] + q0[2] * q1[2] + q0[3] * q1[3])
+    return 2.0 * math.acos(min(1.0, d))
+
+
 def quat_from_axes(xb, yb, zb) -> tuple[float, float, float, float]:
     """Quaternion of the rotation whose matrix has columns xb, yb, zb (Shepperd's method)."""
     r00, r10, r20 = xb

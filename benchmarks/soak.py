@@ -236,7 +236,7 @@ def per_lap(csv_path: Path, laps: int) -> list[dict]:
         leg = np.minimum(((t - t[0]) / (LAP_S / LEGS)).astype(int), LEGS - 1)
         comp = np.asarray(a["compute"])
         out.append({
-            "lap": k, "rows": int(len(t)),
+            "lap": k, "rows": len(t),
             "rmse": {c: float(np.sqrt(np.mean(e[c] ** 2))) for c in "xyz"},
             "legs_rmse": {c: [float(np.sqrt(np.mean(e[c][leg == i] ** 2))) if np.any(leg == i) else math.nan
                               for i in range(LEGS)] for c in "xyz"},

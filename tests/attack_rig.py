@@ -67,7 +67,7 @@ def fly(log_dir: Path, attack: list[str] | None = None, *, mitm: list[str] | Non
     go = log_dir.parent / f"{log_dir.name}.go"  # the in-path attackers start counting when it appears
     ports = {"pose": pose_agent, "link": off, "vehicle": veh}
     if key is not None:
-        fly_args = [*fly_args, "--signing-key", key]
+        fly_args = [*fly_args, "--signing-key", key, "--mocap-signed"]  # the simulator signs its poses too
     with start_simulator(cfg) as s:
         boot_wall = time.monotonic()
         fmt = lambda argv: [a.format(**ports, boot=boot_wall, speed=SPEED) for a in argv]  # noqa: E731

@@ -146,9 +146,10 @@ def _mitm(a, sock, dest, res: dict) -> None:
                         m.time_usec + int(a.future_s * 1e6), list(m.q), m.x, m.y, m.z)), dest)
                     future_sent = True
                     res["forged"] += 1
-            else:  # a forged twin 1 m off, a little newer than the real one
+            else:  # a forged twin --offset-m off, stamped --twin-dt-ms after the real one
                 out.sendto(_pack(mav, sink, mav.att_pos_mocap_encode(
-                    m.time_usec + 1000, list(m.q), m.x + a.offset_m, m.y, m.z - 0.5 * a.offset_m)), dest)
+                    m.time_usec + int(a.twin_dt_ms * 1000), list(m.q), m.x + a.offset_m, m.y,
+                    m.z - 0.5 * a.offset_m)), dest)
                 res["forged"] += 1
 
 
@@ -352,6 +353,7 @@ def main() -> None:
     p.add_argument("--sysid", type=int, default=99)
     p.add_argument("--offset-m", type=float, default=1.0)
     p.add_argument("--future-s", type=float, default=0.0)
+    p.add_argument("--twin-dt-ms", type=float, default=5.0, help="mitm: the twin's stamp after the real one")
     p.add_argument("--boot-wall", type=float, default=0.0, help="time.monotonic() at the vehicle's boot")
     p.add_argument("--speed", type=float, default=1.0)
     p.add_argument("--seed", type=int, default=1)

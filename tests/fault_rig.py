@@ -57,13 +57,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink
 
-from simulator.launch import FaultConfig, SimConfig, SimHandle, free_udp_port, start_simulator  # noqa: E402
+from simulator.launch import (
+    FaultConfig,
+    SimConfig,
+    SimHandle,
+    free_udp_port,
+    start_simulator,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 try:
-    from offboard.agent.verdict import EXIT_CODES  # noqa: E402
+    from offboard.agent.verdict import EXIT_CODES
 except ImportError:  # before the verdicts existed (docs/design_round9: the agreed table)
     EXIT_CODES = {"completed": 0, "crashed": 1, "bad_input": 2, "link_lost": 3, "failsafe": 4,
                   "lost_control": 5, "refused": 6, "interrupted": 130}
@@ -255,7 +261,7 @@ class FaultProxy:
         return w is not None and w[0] <= vt < w[1]
 
     # -- run --------------------------------------------------------------------------
-    def start(self) -> "FaultProxy":
+    def start(self) -> FaultProxy:
         self._running = True
         self._wall0 = time.monotonic()
         self._thread = threading.Thread(target=self._run, name="fault-proxy", daemon=True)
@@ -269,7 +275,7 @@ class FaultProxy:
         for s in (self.vs, self.va, self.ps, self.pa):
             s.close()
 
-    def __enter__(self) -> "FaultProxy":
+    def __enter__(self) -> FaultProxy:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -747,7 +753,7 @@ class Rig:
         self.sim: SimHandle | None = None
         self.fly: FlyProcess | None = None
 
-    def __enter__(self) -> "Rig":
+    def __enter__(self) -> Rig:
         if self.proxy is not None:
             self.proxy.start()
             off, pose = self.proxy.vehicle_port, self.proxy.pose_port

@@ -28,8 +28,12 @@ EXPECTED = {
                               "the real mocap's ids from another address: dropped; flight unaffected"),
     "mitm_poses_1m_off": (None, ["--delay", "1.5", "--duration", "3", "--offset-m", "1.0"],
                           ("pose_gate", "position_jump"),
-                          "forged twins with the real sender's ids and address: the innovation gate "
-                          "rejects them; never forwarded; flight unaffected"),
+                          "forged twins 1 m off with the real sender's ids and address, 5 ms after each "
+                          "real pose: the innovation gate rejects them; never forwarded; flight unaffected"),
+    "mitm_twins_1ms": (None, ["--delay", "1.5", "--duration", "3", "--offset-m", "0.02", "--twin-dt-ms", "1"],
+                       ("pose_gate", "too_soon"),
+                       "twins 2 cm off stamped 1 ms after each real pose (inside the position bound, but "
+                       "a 20 m/s velocity spike): rejected as too soon; flight unaffected"),
     "mitm_future_5s": (None, ["--delay", "1.5", "--duration", "1", "--future-s", "5"],
                        ("pose_gate", "time_future"),
                        "one pose 5 s ahead: rejected, the newest mark does not move, no lock-out"),
@@ -169,3 +173,16 @@ def test_without_signing_an_allow_list_stops_other_systems(tmp_path):
             sim={"allow_sysids": (245,)})
     assert f.rc == 0 and f.summary["status"] == "completed", (f.summary["verdict"], f.out[-1500:])
     assert f.sim_stats["rx"]["rejected"].get("sysid_not_allowed", 0) >= 0.9 * f.attacker["injected"], f.sim_stats["rx"]
+
+
+@pytest.mark.timeout(150)
+def test_signed_mocap_stream_rejects_forged_poses_in_path(tmp_path, keys, clean_signed):
+    """With a key, the built-in simulator signs its pose stream and the agent accepts only
+    signed poses: unsigned twins injected in the pose path (a bridge or switch taken over)
+    are rejected at the source, before the plausibility gate sees them."""
+    f = fly(tmp_path, mitm=["--delay", "1.5", "--duration", "3", "--offset-m", "0.02"], key=keys[0])
+    s = f.summary
+    assert f.rc == 0 and s["status"] == "completed", (s["verdict"], f.out[-1500:])
+    src = next(v for k, v in s["rejections"].items() if k.startswith("pose_source"))
+    assert src.get("unsigned", 0) >= 0.9 * f.attacker["forged"] > 50, (src, f.attacker)
+    assert f.rmse_m <= 1.1 * clean_signed.rmse_m + 1e-3

@@ -12,13 +12,15 @@ Where the expectations come from (read the code, not hopes):
   0.6 s land limit), 2 s -> land.
 * pose gate, offboard/agent/pose_gate.py: not_newer (<= 0.1 s back), time_backwards (> 0.1 s
   back), time_future (> 0.25 s ahead of the expected vehicle time); nothing rejected moves the
-  newest mark. A stamp 0.2 s ahead is inside the bound: accepted, then the real poses are
-  "not newer" until the vehicle clock passes it.
+  newest mark. A stamp 0.2 s ahead is inside the bound: accepted, then the real poses behind
+  it are rejected (time_backwards / not_newer) until the vehicle clock passes it.
 * link: link_timeout_s 3 s (vehicle clock); the vehicle's own offboard failsafe fires after
   COM_OF_LOSS_T = 1 s without setpoints and runs COM_OBL_RC_ACT = 4 (Land). So a link loss
   longer than 1 s ends OFFBOARD at the vehicle whatever the agent thinks: 2 s is below the
-  agent's timeout (no link_lost) but the vehicle lands itself and the agent, when the link is
-  back, sees AUTO.LAND: offboard_lost, failsafe (exit 4).
+  agent's timeout but the vehicle lands itself and the agent, when the link is back, sees
+  AUTO.LAND: offboard_lost, failsafe (exit 4). At PX4's 1 Hz HEARTBEAT a 2 s outage is a 3 s
+  gap between heartbeats, link_timeout_s exactly: the test judges the agent by the gap the
+  proxy measured (link_lost, exit 3, is right when the gap passes 3 s).
 * verdicts, offboard/agent/verdict.py: the first failure decides, except link_lost overrides
   pose_lost. With no link the agent stops link_lost_exit_s (2 s wall) after it has nothing
   left to do.
@@ -33,7 +35,6 @@ from __future__ import annotations
 
 import math
 import os
-import signal
 import time
 from dataclasses import dataclass
 
@@ -598,7 +599,7 @@ def _disk_full_flight(tmp_path, free_after_s: float | None):
 
 def test_disk_full_flight_goes_on(tmp_path):
     case = "disk_full"
-    res, csvd, filled, t_full = _disk_full_flight(tmp_path, None)
+    res, csvd, filled, _ = _disk_full_flight(tmp_path, None)
     out = res.output
     rep = {"rc": res.rc, "filled_bytes": filled, "csv_rows_on_disk": len(csvd.get("t_s", [])),
            # the agent's own account of the loss (log_write_failed's text names the file), not a crash
@@ -621,7 +622,7 @@ def test_disk_full_flight_goes_on(tmp_path):
 
 def test_disk_full_transient_is_reported_in_the_summary(tmp_path):
     case = "disk_full_transient"
-    res, csvd, filled, t_full = _disk_full_flight(tmp_path, 2.5)
+    res, csvd, _, t_full = _disk_full_flight(tmp_path, 2.5)
     s = res.summary
     ev = [e for e in s.get("events", []) if e.get("event") == "log_write_failed"]
     c = s.get("counts", {})

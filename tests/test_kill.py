@@ -86,7 +86,8 @@ def test_agent_sigkill_ends_in_a_landing(tmp_path, how):
     args = [] if how == "vehicle_param" else ["--offboard-loss-land"]
     truth, summary, csv_last, events = _kill_mid_flight(tmp_path, speed, sim_params, args, 3.6, 12.0)
     rep = _rep_common(truth, summary, csv_last)
-    fs, last_sp = rep.pop("fs"), rep.pop("last_sp")
+    fs = rep.pop("fs")
+    rep.pop("last_sp")
     names = [e["event"] for e in events]
     t_dis = truth.disarm_time(fs["t_s"]) if fs else math.nan
     modes = truth.modes_between(fs["t_s"] if fs else math.inf, t_dis if math.isfinite(t_dis) else math.inf)
@@ -140,7 +141,7 @@ def test_unsafe_offboard_loss_action_refuses_to_arm(tmp_path):
 def test_allow_unsafe_offboard_loss_arms_and_a_kill_leaves_it_flying(tmp_path):
     """The negative control: with Position as the offboard-loss action and no position without
     the agent's poses, nothing lands the vehicle after the agent dies."""
-    truth, summary, csv_last, events = _kill_mid_flight(
+    truth, _, _, events = _kill_mid_flight(
         tmp_path, 3.0, {"COM_OBL_RC_ACT": 0}, ["--allow-unsafe-offboard-loss"], 3.6, 7.0)
     names = [e["event"] for e in events]
     fs = truth.first("failsafe")

@@ -111,3 +111,13 @@ def test_nonfinite_rejected_and_counted():
     g = PoseGate(PoseGateConfig(acquire_n=1))
     assert g.check(Pose(1, (math.nan, 0.0, 0.0), Q0), 0.0) == "nonfinite"
     assert g.counts["nonfinite"] == 1 and g.consecutive_rejects == 1 and g.last_reason == "nonfinite"
+
+
+def test_a_twin_a_millisecond_after_a_real_pose_is_too_soon():
+    """Within the position bound, but 1 ms after the real pose: it would turn into a
+    velocity spike of 20 m/s in the differentiated estimate."""
+    g = PoseGate()
+    est = StateEstimator()
+    t, w = _stream(g, est, 20)
+    assert g.check(Pose(t + 1_000, (0.02, 0.0, -1.0), Q0), w + 0.001, est.state) == "too_soon"
+    assert g.check(Pose(t + 10_000, (0.0, 0.0, -1.0), Q0), w + 0.01, est.state) is None

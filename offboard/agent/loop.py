@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 
 from offboard.agent import safety
@@ -122,7 +122,8 @@ class Agent(SupervisionMixin, RecordingMixin):
         self.counts = dict(periods=0, poses=0, late_poses=0, predicted=0, rejected_poses=0,
                            overruns=0, hold_periods=0, limited=0, skipped_poses=0,
                            refs_ahead=0)
-        self.gate = PoseGate(cfg.gate, rate=cfg.clock_rate)
+        gate_cfg = cfg.gate if cfg.gate != PoseGateConfig() else replace(cfg.gate, min_dt_s=0.4 * cfg.period_s)
+        self.gate = PoseGate(gate_cfg, rate=cfg.clock_rate)
         self.monitor = AuthorityMonitor(mission.authority, mission.limits)
         self.verdict = Verdict()
         self._prev_target_q = None  # the attitude target of the previous flying period

@@ -8,6 +8,10 @@ one forged or corrupt sample cannot lock out the real stream. Rules, in order:
 * ``not_newer``: a time stamp at or before the newest accepted one (duplicate, reordered).
 * ``time_backwards``: more than ``backwards_s`` before the newest accepted one (a clock that
   jumped back, a replay).
+* ``too_soon``: less than ``min_dt_s`` after the newest accepted one (0.4 periods of the
+  agent's rate: 4 ms at 100 Hz; PX4's own estimate comes 8 or 16 ms apart). A twin stamped a
+  millisecond after a real pose would otherwise pass the position bound and turn into a
+  velocity spike of the differentiated estimate.
 * ``time_future``: more than ``future_s`` after the vehicle time expected now: the newest
   accepted stamp plus the wall time since it, times the vehicle-clock rate (``rate``).
   Before the first lock the vehicle's own clock (``vehicle_now_s``, e.g. the newest
@@ -21,6 +25,7 @@ one forged or corrupt sample cannot lock out the real stream. Rules, in order:
   samples are counted as ``acquiring`` and not used; a sample that disagrees restarts it.
 
 Thresholds (defaults, see docs/security.md): ``future_s`` 0.25 s, ``backwards_s`` 0.1 s,
+``min_dt_s`` 4 ms,
 acceleration 20 m/s^2 (2 g), position margin 0.05 m (100x the mocap noise), velocity
 margin 0.5 m/s (the filtered velocity's lag under 1 g), body rate 10 rad/s (2.6x PX4's
 MC_ROLLRATE_MAX of 220 deg/s), attitude margin 5 deg.
@@ -34,7 +39,7 @@ from dataclasses import dataclass, field
 from offboard.control.translational_fl import quat_angle_rad
 from sitl_bridge.mocap import Pose
 
-REASONS = ("nonfinite", "not_newer", "time_backwards", "time_future", "position_jump",
+REASONS = ("nonfinite", "not_newer", "time_backwards", "too_soon", "time_future", "position_jump",
            "attitude_jump", "acquiring")
 
 
@@ -42,6 +47,7 @@ REASONS = ("nonfinite", "not_newer", "time_backwards", "time_future", "position_
 class PoseGateConfig:
     future_s: float = 0.25
     backwards_s: float = 0.1
+    min_dt_s: float = 0.004  # 0.4 periods at 100 Hz (the agent sets it from its rate)
     acc_max_m_s2: float = 20.0
     pos_margin_m: float = 0.05
     vel_margin_m_s: float = 0.5
@@ -95,6 +101,8 @@ class PoseGate:
         dt_us = pose.time_usec - self._newest_usec
         if dt_us <= 0:
             return "time_backwards" if -dt_us > c.backwards_s * 1e6 else "not_newer"
+        if dt_us < c.min_dt_s * 1e6:
+            return "too_soon"
         expected_usec = self._newest_usec + max(0.0, wall_s - self._newest_wall_s) * self.rate * 1e6
         if pose.time_usec > expected_usec + c.future_s * 1e6:
             return "time_future"

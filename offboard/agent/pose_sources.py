@@ -55,6 +55,12 @@ class MocapLinkSource:
     ``foreign_address``, ``foreign_system``, ``bad_frame`` (CRC, torn, undecodable),
     ``bad_sample`` (NaN, degenerate quaternion), ``no_timesync`` (mocap-local before TIMESYNC),
     ``other_message`` (not ATT_POS_MOCAP). Plausibility is the agent's pose gate's job.
+    ``signing``: a ``sitl_bridge.signing.SigningState`` with the key the motion-capture sender
+    signs with (``fqlsni fly --mocap-signed``; the built-in simulator signs its stream when it
+    has a key): then only validly signed frames count (``unsigned``, ``bad_signature``,
+    ``replay``, ... otherwise, from ``sitl_bridge.rx_policy``), and the first authenticated one
+    pins the sender. Without it, signatures on the stream are not checked (VICON bridges do
+    not sign).
 
     ``read_wall_s``: ``time.monotonic()`` when the datagram of the last returned pose was read
     (the agent times its compute from there). A failing transport (a closed TCP stream, a
@@ -66,7 +72,7 @@ class MocapLinkSource:
     via_link = None  # not carried by the vehicle link
 
     def __init__(self, url: str, clock: str = "vehicle", vehicle_link: Link | None = None,
-                 sysid: int | None = None, compid: int | None = None):
+                 sysid: int | None = None, compid: int | None = None, signing=None):
         if clock not in ("vehicle", "local"):
             raise ValueError("mocap clock must be 'vehicle' or 'local'")
         if clock == "local" and vehicle_link is None:
@@ -79,6 +85,13 @@ class MocapLinkSource:
         except OSError as exc:
             raise LinkError(f"cannot open pose stream {url}: {exc}") from exc
         self._datagrams = ep.kind in ("udpin", "udpout")  # whole frames per read: the fast decoder
+        self.policy = None
+        if signing is not None:
+            from sitl_bridge.rx_policy import ReceivePolicy
+
+            if not signing.active:
+                raise ValueError("mocap signing needs a signing key")
+            self.policy = ReceivePolicy(signing=signing, name="mocap")
         self._mav = self._new_parser()
         self._pending: deque[tuple[Pose, float]] = deque()
         for name, v in (("sysid", sysid), ("compid", compid)):
@@ -127,8 +140,11 @@ class MocapLinkSource:
     @property
     def rejections(self) -> dict[str, int]:
         """Rejected input by reason (datagrams from another address are dropped, unparsed, by
-        the pinned transport)."""
+        the pinned transport; signature failures come from the receive policy)."""
         out = dict(self._rejections)
+        if self.policy is not None:
+            for k, v in self.policy.counts.items():
+                out[k] = out.get(k, 0) + v
         foreign = getattr(self.transport, "foreign_datagrams", 0)
         if foreign:
             out["foreign_address"] = foreign
@@ -149,7 +165,7 @@ class MocapLinkSource:
             self._rejections[reason] = self._rejections.get(reason, 0) + n
 
     def _parse(self, data: bytes, read_wall_s: float, addr=None) -> None:
-        fast = decode_att_pos_mocap(data) if self._datagrams else None
+        fast = decode_att_pos_mocap(data) if self._datagrams and self.policy is None else None
         if fast is not None:
             samples, foreign, bad = fast
             self._reject("other_message", foreign)
@@ -179,6 +195,8 @@ class MocapLinkSource:
             if t != "ATT_POS_MOCAP":
                 self._reject("other_message")
                 continue
+            if self.policy is not None and self.policy.accept(m, addr) is not None:
+                continue  # not validly signed with the key (counted by the policy)
             if not self._sender_ok(m.get_srcSystem(), m.get_srcComponent(), addr):
                 continue
             try:
@@ -285,11 +303,17 @@ def load_plugin(spec: str, **options) -> PoseSource:
 
 
 def open_pose_source(spec: str, vehicle_link: Link, default_mocap_url: str | None,
-                     sysid: int | None = None, compid: int | None = None) -> PoseSource:
+                     sysid: int | None = None, compid: int | None = None, signed: bool = False) -> PoseSource:
     """From the --pose option: 'mocap' (the simulator's stream), 'mocap:URL',
     'mocap-local:URL' (our clock), 'vehicle', or 'plugin:module:factory'. ``sysid``/``compid``:
-    the motion-capture sender's MAVLink ids (None: the first sender's, then pinned)."""
+    the motion-capture sender's MAVLink ids (None: the first sender's, then pinned); ``signed``:
+    the mocap frames must be signed with the vehicle link's key."""
     ids = dict(sysid=sysid, compid=compid)
+    if signed:
+        st = getattr(vehicle_link, "signing", None)
+        if st is None or not st.active:
+            raise ValueError("--mocap-signed needs --signing-key (the key the mocap sender signs with)")
+        ids["signing"] = st
     if spec == "mocap":
         if default_mocap_url is None:
             raise ValueError("--pose mocap needs a URL when not flying the built-in simulator "

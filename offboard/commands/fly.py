@@ -55,6 +55,9 @@ def add_parser(subparsers) -> None:
                    help="MAVLink 2 signing key file (64 hex characters, mode 0600; `fqlsni keygen`): every "
                         "frame to the vehicle signed, unsigned/wrongly signed frames from it rejected; the "
                         "built-in simulator uses the same key (docs/security.md)")
+    p.add_argument("--mocap-signed", action="store_true",
+                   help="accept only motion-capture frames signed with --signing-key (on by default with the "
+                        "built-in simulator and a key: it signs its pose stream)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--offboard-loss-land", action="store_true",
                    help="set COM_OBL_RC_ACT = 4 (Land) before arming when the vehicle would not land without "
@@ -172,7 +175,10 @@ def run(args) -> int:
             console.print(f"[red]link error:[/] {exc}")
             return EXIT_CODES["link_lost"]
         try:
-            pose = open_pose_source(pose_spec, link, mocap_url, sysid=args.mocap_sysid, compid=args.mocap_compid)
+            mocap_signed = args.mocap_signed or (builtin and args.signing_key is not None
+                                                 and pose_spec.startswith("mocap"))
+            pose = open_pose_source(pose_spec, link, mocap_url, sysid=args.mocap_sysid, compid=args.mocap_compid,
+                                    signed=mocap_signed)
         except (ValueError, OSError) as exc:
             console.print(f"[red]pose source error:[/] {exc}")
             return EXIT_CODES["bad_input"]

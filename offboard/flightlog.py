@@ -60,6 +60,8 @@ class LogCounters:
     flush_failures: int = 0  # flushes that failed (disk full): the rows buffered then are lost
     events_dropped: int = 0  # events.jsonl lines that could not be written
     summary_failures: int = 0  # summary.json rewrites that failed
+    rows_on_disk: int = -1  # complete rows in flight.csv, counted at close (-1: not yet)
+    rows_lost: int = 0  # rows accepted by row() that are not on disk (counted at close)
     error: str = ""  # the first write error of any file
 
 
@@ -137,7 +139,11 @@ class CsvWriterThread:
         self._thread.join(max(0.0, deadline - time.monotonic()))
         if self._thread.is_alive():  # the writer is stuck (a hung disk): count what stays queued
             self.counters.rows_dropped += self.queue.qsize()
-        self._file.close()
+        try:
+            self._file.close()
+        except OSError as exc:  # the last buffer could not be written (disk full): counted at close
+            self.counters.flush_failures += 1
+            self.counters.error = self.counters.error or f"flight.csv: {exc}"
 
 
 class FlightLog:
@@ -204,8 +210,29 @@ class FlightLog:
             self._events_file.flush()
 
     def close(self) -> None:
+        """Write what is queued, close the files (a full disk is counted, never raised) and
+        count the rows that really reached flight.csv (``rows_on_disk``, ``rows_lost``)."""
         if not self.closed:
             self.closed = True
             self._writer.close()
-            self._events_file.close()
+            try:
+                self._events_file.close()
+            except OSError as exc:  # the last buffered events could not be written
+                self.counters.events_dropped += 1
+                self.counters.error = self.counters.error or f"events.jsonl: {exc}"
+            self._count_rows_on_disk()
             atexit.unregister(self.close)
+
+    def _count_rows_on_disk(self) -> None:
+        """Complete lines in flight.csv after the header: what a reader gets (a disk that
+        filled up mid-flight loses whole buffers and may leave one torn line)."""
+        c = self.counters
+        try:
+            lines = 0
+            with open(self.csv_path, "rb") as f:
+                while chunk := f.read(1 << 20):
+                    lines += chunk.count(b"\n")
+            c.rows_on_disk = max(0, lines - 1)
+        except OSError:
+            c.rows_on_disk = 0
+        c.rows_lost = max(0, c.rows - c.rows_on_disk)

@@ -126,10 +126,12 @@ def _mitm(a, sock, dest, res: dict) -> None:
         if not r:
             continue
         data, _ = sock.recvfrom(65535)
-        out.sendto(data, dest)
-        res["forwarded"] += 1
         now = time.monotonic()
-        if not (t_attack <= now < t_end):
+        attacking = t_attack <= now < t_end
+        if not (attacking and a.replace):
+            out.sendto(data, dest)
+            res["forwarded"] += 1
+        if not attacking:
             continue
         try:
             msgs = parser.parse_buffer(data) or []
@@ -354,6 +356,7 @@ def main() -> None:
     p.add_argument("--offset-m", type=float, default=1.0)
     p.add_argument("--future-s", type=float, default=0.0)
     p.add_argument("--twin-dt-ms", type=float, default=5.0, help="mitm: the twin's stamp after the real one")
+    p.add_argument("--replace", action="store_true", help="mitm: drop the real frames in the window (twins only)")
     p.add_argument("--boot-wall", type=float, default=0.0, help="time.monotonic() at the vehicle's boot")
     p.add_argument("--speed", type=float, default=1.0)
     p.add_argument("--seed", type=int, default=1)

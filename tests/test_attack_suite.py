@@ -186,3 +186,17 @@ def test_signed_mocap_stream_rejects_forged_poses_in_path(tmp_path, keys, clean_
     src = next(v for k, v in s["rejections"].items() if k.startswith("pose_source"))
     assert src.get("unsigned", 0) >= 0.9 * f.attacker["forged"] > 50, (src, f.attacker)
     assert f.rmse_m <= 1.1 * clean_signed.rmse_m + 1e-3
+
+
+@pytest.mark.timeout(150)
+def test_a_stream_of_only_rejected_poses_is_pose_loss(tmp_path):
+    """The real poses replaced by forged ones 1 m off (in the pose path): every one is
+    rejected, none resets the pose deadline, so after pose_timeout_s + hold_s it is pose loss:
+    the agent hands the vehicle to AUTO.LAND and the run says failsafe (pose_lost), exit 4."""
+    f = fly(tmp_path, mitm=["--delay", "1.5", "--duration", "5", "--offset-m", "1.0", "--replace"])
+    s = f.summary
+    assert f.rc == 4 and s["status"] == "failsafe" and s["verdict"]["cause"] == "pose_lost", (s["verdict"], f.out[-1500:])
+    names = f.names()
+    assert names.index("pose_hold") < names.index("pose_lost")
+    assert "rejected poses" in s["verdict"]["detail"] and "position_jump" in s["verdict"]["detail"]
+    assert s["counts"]["forwarded_poses"] <= s["counts"]["poses"] + s["counts"]["skipped_poses"]

@@ -237,9 +237,10 @@ class Agent(SupervisionMixin, RecordingMixin):
             self.runner.close()
             if self._param_sub is not None:
                 self._param_sub.close()
+            self.log.close()  # first: it counts the rows that reached the disk
+            self._check_log_health()
             summary = self._summary()
-            self.log.write_summary(summary)
-            self.log.close()
+            self.log.write_summary(summary)  # the log's files are closed; this one is written anew
         return summary
 
     # --- one period -----------------------------------------------------------------
@@ -392,7 +393,10 @@ class Agent(SupervisionMixin, RecordingMixin):
         vehicle_now_s = self._vehicle_now_s()
         if math.isnan(vehicle_now_s):
             return est_s
-        return min(est_s, max(0.0, vehicle_now_s - self.estimator.state.t_s))
+        behind = vehicle_now_s - self.estimator.state.t_s
+        if behind < 0.0:  # the newest pose is stamped ahead of the vehicle's own clock: no cap
+            return est_s
+        return min(est_s, behind)
 
     def _track_rate(self, wall: float, t: float) -> None:
         """Vehicle seconds per wall second over the last ~second of poses (<= configured)."""

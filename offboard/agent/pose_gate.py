@@ -15,7 +15,8 @@ one forged or corrupt sample cannot lock out the real stream. Rules, in order:
 * ``time_future``: more than ``future_s`` after the vehicle time expected now: the newest
   accepted stamp plus the wall time since it, times the vehicle-clock rate (``rate``).
   Before the first lock the vehicle's own clock (``vehicle_now_s``, e.g. the newest
-  ATTITUDE time stamp) bounds it when known.
+  ATTITUDE time stamp, a lower bound of its clock) bounds it when known, with
+  ``acquire_future_s`` (0.5 s) of slack for telemetry delay.
 * ``position_jump`` / ``attitude_jump``: the innovation against the estimator's
   constant-velocity prediction to the pose's time exceeds what the vehicle can physically
   do in the elapsed time: ``pos_margin_m + vel_margin_m_s * dt + acc_max_m_s2 * dt^2 / 2``
@@ -24,7 +25,9 @@ one forged or corrupt sample cannot lock out the real stream. Rules, in order:
   time stamps less than ``acquire_gap_s`` apart, steps within the same physical bounds),
   samples are counted as ``acquiring`` and not used; a sample that disagrees restarts it.
 
-Thresholds (defaults, see docs/security.md): ``future_s`` 0.25 s, ``backwards_s`` 0.1 s,
+Thresholds (defaults, see docs/security.md): ``future_s`` 0.05 s (half the pose timeout: a
+forged stamp inside the bound that is accepted holds the real stream off for at most that;
+bursts are no problem, each pose is judged against the one accepted just before it), ``backwards_s`` 0.1 s,
 ``min_dt_s`` 4 ms,
 acceleration 20 m/s^2 (2 g), position margin 0.05 m (100x the mocap noise), velocity
 margin 0.5 m/s (the filtered velocity's lag under 1 g), body rate 10 rad/s (2.6x PX4's
@@ -45,7 +48,7 @@ REASONS = ("nonfinite", "not_newer", "time_backwards", "too_soon", "time_future"
 
 @dataclass(frozen=True)
 class PoseGateConfig:
-    future_s: float = 0.25
+    future_s: float = 0.05
     backwards_s: float = 0.1
     min_dt_s: float = 0.004  # 0.4 periods at 100 Hz (the agent sets it from its rate)
     acc_max_m_s2: float = 20.0
@@ -55,6 +58,7 @@ class PoseGateConfig:
     att_margin_rad: float = math.radians(5.0)
     acquire_n: int = 5
     acquire_gap_s: float = 0.2
+    acquire_future_s: float = 0.5  # before the first lock: at most this after the vehicle's clock
 
 
 @dataclass
@@ -125,7 +129,7 @@ class PoseGate:
     def _acquire(self, pose: Pose, vehicle_now_s: float) -> str | None:
         """First lock: acquire_n mutually consistent samples (the last one is accepted)."""
         c = self.cfg
-        if math.isfinite(vehicle_now_s) and pose.time_usec * 1e-6 > vehicle_now_s + c.future_s:
+        if math.isfinite(vehicle_now_s) and pose.time_usec * 1e-6 > vehicle_now_s + c.acquire_future_s:
             self._cand, self._cand_n = None, 0
             return "time_future"
         prev = self._cand

@@ -163,7 +163,8 @@ class RecordingMixin:
             "authority": {"tripped": self.monitor.tripped, "longest_run_s": dict(self.monitor.worst)},
             "log": {"error": self.log.counters.error, "flush_failures": self.log.counters.flush_failures,
                     "events_dropped": self.log.counters.events_dropped,
-                    "summary_failures": self.log.counters.summary_failures},
+                    "summary_failures": self.log.counters.summary_failures,
+                    "rows_on_disk": self.log.counters.rows_on_disk, "rows_lost": self.log.counters.rows_lost},
             "counts": dict(self.counts, rows=self.log.rows, rows_written=self.log.counters.rows_written,
                            rows_dropped=self.log.counters.rows_dropped, forwarded_poses=
                            self.forwarder.sent if self.forwarder else 0),

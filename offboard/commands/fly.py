@@ -224,17 +224,22 @@ def run(args) -> int:
     if summary.get("metrics"):
         console.print(metrics_table(summary))
     c = summary["counts"]
-    tm = summary["timing"]
+    tm = summary.get("timing") or {}  # a live summary (read back after a crash) has none
     verdict = summary.get("verdict") or {}
     console.print(f"status [bold]{summary['status']}[/]"
                   f"{' [' + verdict['cause'] + ']' if verdict.get('cause') else ''}"
                   f"{' (' + summary['error'] + ')' if summary['error'] else ''}; "
                   f"{c['periods']} periods, {c['late_poses']} late poses, {c['overruns']} overruns, "
-                  f"compute p50 {tm['compute_p50_ms']:.2f} ms p99 {tm['compute_p99_ms']:.2f} ms; "
+                  f"compute p50 {tm.get('compute_p50_ms', math.nan):.2f} ms p99 {tm.get('compute_p99_ms', math.nan):.2f} ms; "
                   f"hover thrust {_num(summary['hover_thrust_norm']['initial'])} -> "
                   f"{_num(summary['hover_thrust_norm']['final'])}")
     for p in [summary["files"]["csv"], summary["files"]["summary"], summary["files"]["events"], *plots]:
         console.print(f"  wrote {p}")
+    lg = summary.get("log") or {}
+    if lg.get("error"):
+        console.print(f"[yellow]log write failed: {lg['error']}; flight.csv has {lg.get('rows_on_disk')} of "
+                      f"{c.get('rows')} rows ({lg.get('rows_lost')} lost), {lg.get('events_dropped')} events and "
+                      f"{lg.get('summary_failures')} summary.json writes failed[/]")
     rej = {k: v for k, v in (summary.get("rejections") or {}).items() if v}
     if rej:
         console.print(f"  rejected input: {rej}")

@@ -69,9 +69,9 @@ def flight(duration_s: float, controller: str, setpoint: str,
             agent = Agent(link, pose, hover_mission(duration_s), AgentConfig(controller=controller,
                           setpoint=setpoint), logdir)
             summary = agent.run()
-            per = np.asarray(agent.period_ms)
-            series = {"compute": np.asarray(agent.compute_ms), "control": np.asarray(agent.control_ms),
-                      "log": np.asarray(agent.log_ms), "jitter": np.abs(per - 10.0)}
+            per = agent.period_ms.recent()  # the last 65,536 periods, exactly
+            series = {"compute": agent.compute_ms.recent(), "control": agent.control_ms.recent(),
+                      "log": agent.log_ms.recent(), "jitter": np.abs(per - 10.0)}
         finally:
             pose.close()
             link.close()

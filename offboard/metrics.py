@@ -102,9 +102,22 @@ def channel_summary(t_s, ref, meas, channel: str | None = None, *,
                     floor: float | None = None) -> dict[str, float]:
     """dict(rmse, so, settling_s) of one channel; angles wrapped for the yaw channel."""
     e = tracking_error(ref, meas, wrap=(channel == "yaw"))
-    if not np.all(np.isfinite(e)):
+    r = np.asarray(ref, dtype=float)
+    span = float(np.max(r) - np.min(r)) if r.size else 0.0
+    return error_summary(t_s, e, span, channel, n_last=n_last, band_fraction=band_fraction, floor=floor)
+
+
+def error_summary(t_s, e, ref_span: float, channel: str | None = None, *,
+                  n_last: int = N_LAST_DEFAULT, band_fraction: float = BAND_FRACTION_DEFAULT,
+                  floor: float | None = None) -> dict[str, float]:
+    """channel_summary from the error record and the reference's range (max - min) alone:
+    what a long flight keeps (offboard.agent.flight_stats.ErrorRecord)."""
+    e = np.asarray(e, dtype=float).ravel()
+    if not np.all(np.isfinite(e)) or not math.isfinite(ref_span):
         return {"rmse": math.nan, "so": math.nan, "settling_s": math.nan}
-    band = settling_band(ref, channel, band_fraction, floor)
+    if floor is None:
+        floor = SETTLING_FLOOR.get(channel or "", DEFAULT_FLOOR)
+    band = max(band_fraction * ref_span, floor)
     return {"rmse": rmse(e), "so": steady_state_offset(e, n_last),
             "settling_s": settling_time(t_s, e, band)}
 

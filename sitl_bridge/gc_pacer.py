@@ -22,7 +22,9 @@ from __future__ import annotations
 import gc
 import threading
 import time
+from collections import deque
 
+PAUSES_KEPT = 10_000
 _lock = threading.Lock()
 _users = 0  # active pacers in this process
 _was_enabled = True  # the collector's state before the first of them
@@ -33,7 +35,8 @@ class GcPacer:
         self.enabled = enabled
         self.active = False
         self.collections = [0, 0, 0]  # per generation, run by collect_if_due()
-        self.pause_ms: list[float] = []  # duration of each of them
+        # durations of the last PAUSES_KEPT of them (bounded: a long flight must not grow)
+        self.pause_ms: deque[float] = deque(maxlen=PAUSES_KEPT)
 
     def start(self) -> None:
         global _users, _was_enabled

@@ -121,3 +121,22 @@ def test_a_twin_a_millisecond_after_a_real_pose_is_too_soon():
     t, w = _stream(g, est, 20)
     assert g.check(Pose(t + 1_000, (0.02, 0.0, -1.0), Q0), w + 0.001, est.state) == "too_soon"
     assert g.check(Pose(t + 10_000, (0.0, 0.0, -1.0), Q0), w + 0.01, est.state) is None
+
+
+def test_a_replaced_stream_cannot_get_in_by_waiting():
+    """Real poses replaced by a consistent stream 1 m off: after 0.3 s of 2 g the bound of a
+    silent gap would admit it; a gap full of rejected jumps keeps the first rejection's bound."""
+    g = PoseGate()
+    est = StateEstimator()
+    t, w = _stream(g, est, 30)
+    for k in range(1, 100):  # 1 s of forged poses at 100 Hz
+        assert g.check(Pose(t + 10_000 * k, (1.0, 0.0, -1.0), Q0), w + 0.01 * k, est.state) == "position_jump"
+    # a real pose after it is accepted (the track is where the real vehicle is)
+    assert g.check(Pose(t + 1_000_000, (0.0, 0.0, -1.0), Q0), w + 1.0, est.state) is None
+
+
+def test_after_a_silent_gap_the_bound_grows():
+    g = PoseGate()
+    est = StateEstimator()
+    t, w = _stream(g, est, 30)
+    assert g.check(Pose(t + 300_000, (0.5, 0.0, -1.0), Q0), w + 0.3, est.state) is None  # 0.5 m in 0.3 s: < 2 g

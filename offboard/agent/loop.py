@@ -30,6 +30,7 @@ from offboard.agent.pose_gate import PoseGate, PoseGateConfig
 from offboard.agent.verdict import Verdict
 from offboard.agent.cascade import Cascade, CascadeConfig, Command, Origin, idle_command
 from offboard.agent.estimator import EstimatorConfig, State, StateEstimator
+from offboard.agent.flight_stats import ErrorRecord, TimingSeries
 from offboard.agent.fast_mavlink import AttitudeTargetPacker, OdometryForwarder
 from offboard.agent.hover import HoverConfig, HoverThrustEstimator
 from offboard.agent.offboard_protocol import CommandRunner
@@ -139,10 +140,13 @@ class Agent(SupervisionMixin, RecordingMixin):
         # setpoint datagram sent (everything the period does before the send); control = the
         # pure control law inside it (estimator + cascade); log = everything after the send
         # (pose forward excluded: housekeeping, the CSV row, GC); period = between pose reads
-        self.compute_ms: list[float] = []
-        self.control_ms: list[float] = []
-        self.log_ms: list[float] = []
-        self.period_ms: list[float] = []
+        # constant memory however long the flight (offboard.agent.flight_stats)
+        self.compute_ms = TimingSeries()
+        self.control_ms = TimingSeries()
+        self.log_ms = TimingSeries()
+        self.period_ms = TimingSeries()
+        self.jitter_ms = TimingSeries()  # |period - nominal|
+        self._nominal_ms = cfg.period_s / cfg.clock_rate * 1e3
         self._control_s = 0.0
         self._pending_row: tuple | None = None
         self.hover: HoverThrustEstimator | None = None
@@ -161,7 +165,7 @@ class Agent(SupervisionMixin, RecordingMixin):
         self.gc = GcPacer(cfg.gc_pacing)
         self.log = FlightLog(log_dir, self._columns(), cfg.log_flush_interval_s,
                              quiet=self.quiet if cfg.quiet else None)
-        self._rec: dict[str, list] = {k: [] for k in ("t", "kind") + tuple("ref_" + c for c in CHANNELS) + CHANNELS}
+        self._rec = ErrorRecord(CHANNELS)  # the track and hold periods' errors, for the metrics
         self._phase_t0 = 0.0
         self._t_ctrl = math.nan
         self._last_pose_wall = math.nan
@@ -273,7 +277,9 @@ class Agent(SupervisionMixin, RecordingMixin):
         elif not math.isnan(self._deadline_wall):
             self._deadline_wall += period_wall
         if not math.isnan(self._last_loop_wall):
-            self.period_ms.append((wall - self._last_loop_wall) * 1e3)
+            per_ms = (wall - self._last_loop_wall) * 1e3
+            self.period_ms.append(per_ms)
+            self.jitter_ms.append(abs(per_ms - self._nominal_ms))
         self._last_loop_wall = wall
         self._control_s = 0.0
         self._after_send = None

@@ -20,7 +20,10 @@ one forged or corrupt sample cannot lock out the real stream. Rules, in order:
 * ``position_jump`` / ``attitude_jump``: the innovation against the estimator's
   constant-velocity prediction to the pose's time exceeds what the vehicle can physically
   do in the elapsed time: ``pos_margin_m + vel_margin_m_s * dt + acc_max_m_s2 * dt^2 / 2``
-  for the position, ``att_margin_rad + rate_max_rad_s * dt`` for the attitude.
+  for the position, ``att_margin_rad + rate_max_rad_s * dt`` for the attitude. While the
+  gate is rejecting jumps, ``dt`` stops growing at the first rejected sample: the bound of a
+  silent gap grows with it (nothing is known), but a stream that keeps contradicting the
+  track cannot get in by waiting (a replaced stream 1 m off would pass after 0.3 s of 2 g).
 * Acquisition: until ``acquire_n`` consecutive samples agree with each other (increasing
   time stamps less than ``acquire_gap_s`` apart, steps within the same physical bounds),
   samples are counted as ``acquiring`` and not used; a sample that disagrees restarts it.
@@ -75,6 +78,7 @@ class PoseGate:
         self._newest_wall_s = math.nan
         self._cand: Pose | None = None  # the last sample of the acquisition run
         self._cand_n = 0
+        self._jump_since_s = math.nan  # stamp of the first rejected jump since the last accept
 
     @property
     def locked(self) -> bool:
@@ -88,6 +92,7 @@ class PoseGate:
         if reason is None:
             self._newest_usec = pose.time_usec
             self._newest_wall_s = wall_s
+            self._jump_since_s = math.nan
             self.accepted += 1
             self.consecutive_rejects = 0
             return None
@@ -114,7 +119,11 @@ class PoseGate:
             t = pose.time_usec * 1e-6
             dt = max(0.0, t - state.t_s)
             pred = state.predict(t) if dt > 0 else state
-            return self._innovation(pose, pred.pos_ned_m, pred.quat_wxyz, dt)
+            bound_dt = dt if math.isnan(self._jump_since_s) else min(dt, self._jump_since_s - state.t_s)
+            reason = self._innovation(pose, pred.pos_ned_m, pred.quat_wxyz, max(0.0, bound_dt))
+            if reason is not None and math.isnan(self._jump_since_s):
+                self._jump_since_s = t
+            return reason
         return None
 
     def _innovation(self, pose: Pose, pos_ref, quat_ref, dt: float) -> str | None:

@@ -55,15 +55,9 @@ class RecordingMixin:
         else:
             body = self._nan_body_head + (self.hover.value,) + self._nan_body_tail
         age_ms = self._age_s * 1e3
-        self.log.row(head + body + (age_ms, int(s.predicted), self.compute_ms[-1],
-                                    self.period_ms[-1] if self.period_ms else math.nan))
-        rec = self._rec
-        rec["t"].append(tm)
-        rec["kind"].append(kind)
-        for c, rv, mv in (("x", rx, x), ("y", ry, y), ("z", rz, z), ("roll", rroll, roll),
-                          ("pitch", rpitch, pitch), ("yaw", ryaw, yaw)):
-            rec["ref_" + c].append(rv)
-            rec[c].append(mv)
+        self.log.row(head + body + (age_ms, int(s.predicted), self.compute_ms.last, self.period_ms.last))
+        if kind in ("track", "hold"):  # what the metrics cover
+            self._rec.append(tm, (rx, ry, rz, rroll, rpitch, ryaw), (x, y, z, roll, pitch, yaw))
         p = self.progress
         p.t_s, p.mission_phase, p.late = tm, ref.phase, self.counts["late_poses"]
         p.errors = {"x": rx - x, "y": ry - y, "z": rz - z, "roll": rroll - roll, "pitch": rpitch - pitch,
@@ -71,30 +65,20 @@ class RecordingMixin:
 
     def metrics(self) -> dict:
         """RMSE, SO, settling time per channel over the track and hold phases."""
-        from offboard.metrics import channel_summary
-
-        rec = self._rec
-        idx = [i for i, k in enumerate(rec["kind"]) if k in ("track", "hold")]
-        if len(idx) < 10:
+        if len(self._rec) < 10:
             return {}
-        t = np.asarray(rec["t"])[idx]
-        out = {}
-        for c in CHANNELS:
-            out[c] = channel_summary(t, np.asarray(rec["ref_" + c])[idx], np.asarray(rec[c])[idx], c)
-        return out
+        return self._rec.summary()
 
     def timing(self, nominal_ms: float) -> dict:
         """p50/p99/max (ms) of compute (pose in -> setpoint sent), the control law inside it, the
         logging after it, and the period jitter |period - nominal|."""
         out: dict[str, float] = {"period_nominal_ms": nominal_ms}
-        per = np.asarray(self.period_ms) if self.period_ms else np.full(1, nominal_ms)
         series = {"compute": self.compute_ms, "control": self.control_ms, "log": self.log_ms,
-                  "period_jitter": np.abs(per - nominal_ms)}
-        for name, v in series.items():
-            a = np.asarray(v) if len(v) else np.zeros(1)
-            out[f"{name}_p50_ms"] = float(np.percentile(a, 50))
-            out[f"{name}_p99_ms"] = float(np.percentile(a, 99))
-            out[f"{name}_max_ms"] = float(a.max())
+                  "period_jitter": self.jitter_ms}
+        for name, v in series.items():  # whole-flight percentiles, to 1 % (flight_stats)
+            out[f"{name}_p50_ms"] = v.percentile(50)
+            out[f"{name}_p99_ms"] = v.percentile(99)
+            out[f"{name}_max_ms"] = v.max
         return out
 
     def _gc_summary(self) -> dict:

@@ -367,8 +367,8 @@ class Link(CommandsMixin):
 
     def _rx_loop(self) -> None:
         try:
-            transport = self._transport
             while not self._stop.is_set():
+                transport = self._transport  # read each time: tests and tools swap it
                 foreign = getattr(transport, "foreign_datagrams", 0)
                 data, addr = transport.read_from(0.1)
                 if not data:

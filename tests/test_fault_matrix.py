@@ -11,9 +11,10 @@ Where the expectations come from (read the code, not hopes):
   ~0.07 s (predict), 200 ms -> ~0.22 s (hold), 0.5 s -> ~0.52 s (hold: 80 ms inside the
   0.6 s land limit), 2 s -> land.
 * pose gate, offboard/agent/pose_gate.py: not_newer (<= 0.1 s back), time_backwards (> 0.1 s
-  back), time_future (> 0.25 s ahead of the expected vehicle time); nothing rejected moves the
-  newest mark. A stamp 0.2 s ahead is inside the bound: accepted, then the real poses behind
-  it are rejected (time_backwards / not_newer) until the vehicle clock passes it.
+  back), time_future (> 0.05 s ahead of the expected vehicle time); nothing rejected moves the
+  newest mark. A stamp 0.2 s ahead is beyond it: rejected, no lock-out. A stamp 40 ms ahead is
+  inside: accepted, then the ~4 real poses behind it are rejected (not_newer) until the
+  vehicle clock passes it: at most 0.05 s on prediction, no hold.
 * link: link_timeout_s 3 s (vehicle clock); the vehicle's own offboard failsafe fires after
   COM_OF_LOSS_T = 1 s without setpoints and runs COM_OBL_RC_ACT = 4 (Land). So a link loss
   longer than 1 s ends OFFBOARD at the vehicle whatever the agent thinks: 2 s is below the
@@ -88,13 +89,14 @@ EXPECTED = {c.name: c for c in [
     Case("pose_time_backwards_50ms", "gate2", "every 10th frame for 0.5 s re-stamped 50 ms back",
          "each rejected as not_newer (inside backwards_s 0.1), no hold, completed"),
     Case("pose_time_forward_5s", "shared", "every 10th frame for 0.5 s re-stamped 5 s ahead",
-         "each rejected as time_future (> future_s 0.25), real poses never locked out, completed"),
+         "each rejected as time_future (> future_s 0.05), real poses never locked out, completed"),
     Case("pose_time_forward_1000s", "gate2", "every 10th frame for 0.5 s re-stamped 1000 s ahead",
          "each rejected as time_future, the mission clock does not jump, completed"),
-    Case("pose_time_forward_0.2s", "gate3", "one frame re-stamped 0.2 s ahead (inside future_s)",
-         "accepted (inside the bound): the ~20 real poses behind it are rejected (time_backwards "
-         "when > 0.1 s behind, else not_newer) until the vehicle clock passes it; ~0.2 s flown "
-         "on prediction; completed"),
+    Case("pose_time_forward_0.2s", "gate3", "one frame re-stamped 0.2 s ahead (beyond future_s 0.05 s)",
+         "rejected as time_future; the real poses go on being used (no lock-out, no hold); completed"),
+    Case("pose_time_forward_40ms", "gate3", "one frame re-stamped 40 ms ahead (inside future_s 0.05 s)",
+         "accepted (inside the bound): the ~4 real poses behind it are rejected as not_newer until "
+         "the vehicle clock passes it; at most ~0.05 s flown on prediction, no hold; completed"),
     Case("link_loss_0.5s", "shared", "vehicle link dropped both ways for 0.5 s",
          "below COM_OF_LOSS_T 1 s and link_timeout_s 3 s: the vehicle stays in OFFBOARD on the "
          "last setpoint, no link_lost, no failsafe, completed"),
@@ -271,7 +273,8 @@ GATE2 = {
     "pose_time_backwards_50ms": Fault("pose_time_shift", 4.5, 0.5, value=-0.05, every=10),
     "pose_time_forward_1000s": Fault("pose_time_shift", 6.0, 0.5, value=1000.0, every=10),
 }
-GATE3 = {"pose_time_forward_0.2s": Fault("pose_time_shift", 4.5, 0.01, value=0.2)}
+GATE3 = {"pose_time_forward_0.2s": Fault("pose_time_shift", 4.5, 0.01, value=0.2),
+         "pose_time_forward_40ms": Fault("pose_time_shift", 7.5, 0.01, value=0.04)}
 
 
 @pytest.fixture(scope="module")
@@ -385,10 +388,8 @@ def test_pose_time_jump_rejected(shared_flight, case, reason):
     assert ok, (rep, res.describe())
 
 
-def test_pose_time_forward_inside_the_bound(gate3_flight):
-    """A stamp 0.2 s ahead (future_s is 0.25 s) is accepted; the real poses behind it are
-    rejected (time_backwards when more than backwards_s 0.1 s behind, else not_newer) until the
-    vehicle clock passes it: ~0.2 s on prediction, then tracking again."""
+def test_pose_time_forward_beyond_the_bound(gate3_flight):
+    """A stamp 0.2 s ahead (future_s is 0.05 s): rejected, the real poses keep coming."""
     case = "pose_time_forward_0.2s"
     res, csvd, _ = gate3_flight
     f = _fault(res, GATE3[case])
@@ -398,10 +399,28 @@ def test_pose_time_forward_inside_the_bound(gate3_flight):
     w0, _ = _window(f)
     idx = _rows_in(csvd, w0, w0 + 0.3)
     rep["predicted_rows_0.3s"] = sum(int(csvd["predicted"][i]) for i in idx)
-    behind = gate.get("time_backwards", 0) + gate.get("not_newer", 0)
+    ok = (f.hits == 1 and gate.get("time_future", 0) == 1 and rep["predicted_rows_0.3s"] <= 3
+          and not rep["hold"] and not rep["pose_lost"] and res.status == "completed")
+    _measured(case, ok, **rep)
+    assert ok, (rep, res.describe())
+
+
+def test_pose_time_forward_inside_the_bound(gate3_flight):
+    """A stamp 40 ms ahead (inside future_s 0.05 s) is accepted; the ~4 real poses behind it
+    are rejected as not_newer until the vehicle clock passes it; no hold."""
+    case = "pose_time_forward_40ms"
+    res, csvd, _ = gate3_flight
+    f = _fault(res, GATE3[case])
+    rep = _window_report(res, csvd, f, after_s=1.0)
+    gate = _gate(res)
+    rep["gate"] = gate
+    w0, _ = _window(f)
+    idx = _rows_in(csvd, w0, w0 + 0.3)
+    rep["predicted_rows_0.3s"] = sum(int(csvd["predicted"][i]) for i in idx)
+    behind = gate.get("not_newer", 0) + gate.get("time_backwards", 0)
     rep["real_poses_rejected_behind_it"] = behind
-    ok = (f.hits == 1 and 15 <= behind <= 25 and 5 <= gate.get("time_backwards", 0) <= 12
-          and not rep["pose_lost"] and res.status == "completed")
+    ok = (f.hits == 1 and 2 <= behind <= 6 and rep["predicted_rows_0.3s"] <= 8
+          and not rep["hold"] and not rep["pose_lost"] and res.status == "completed")
     _measured(case, ok, **rep)
     assert ok, (rep, res.describe())
 
@@ -638,7 +657,9 @@ def test_disk_full_transient_is_reported_in_the_summary(tmp_path):
     ok = (res.rc == 0 and s.get("status") == "completed" and s.get("live") is False and bool(ev)
           and bool(log.get("error")) and lost_rows > 0
           and (c.get("rows_dropped", 0) > 0 or log.get("flush_failures", 0) > 0)
-          and len(t) > 0 and t[-1] > (t_full or 0) + 1.0)  # rows after the gap reach the disk again
+          and len(t) > 0 and t[-1] > (t_full or 0) + 1.0  # rows after the gap reach the disk again
+          # the summary's account of the loss is the loss (a torn line may join two)
+          and abs(log.get("rows_lost", -99) - lost_rows) <= 2)
     _measured(case, ok, **rep)
     assert ok, (rep, res.describe())
 

@@ -102,8 +102,14 @@ def _counted(summary: dict, port: str, reason: str) -> int:
     return sum(v.get(reason, 0) for k, v in summary["rejections"].items() if k.startswith(port))
 
 
+# the suite flies the distinct cases; benchmarks/attack_suite.py flies every one (docs/security.md):
+# sysid 99 is the same path as sysid 200 (dropped by address), 2k/s junk as 10k/s, and the
+# 5 s future stamp is also a fault-matrix case (tests/test_fault_matrix.py)
+SUITE_CASES = [c for c in EXPECTED if c not in ("forged_poses_sysid99", "junk_link_2k", "mitm_future_5s")]
+
+
 @pytest.mark.timeout(150)
-@pytest.mark.parametrize("case", list(EXPECTED))
+@pytest.mark.parametrize("case", SUITE_CASES)
 def test_attack_leaves_the_flight_complete(tmp_path, clean, case):
     attack, mitm, (port, reason), _ = EXPECTED[case]
     f = fly(tmp_path, attack, mitm=mitm)

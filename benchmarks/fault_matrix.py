@@ -50,6 +50,10 @@ def measured_text(case: str, m: dict) -> str:
         s += (f"hold {_f(m['hold_s'], 3)} s" if m["hold"] else "no hold")
         return s + f"; max x/y error {_f(m['max_xy_err_m'] * 100, 1)} cm (clean {_f(m.get('baseline_xy_err_m', 0) * 100, 1)} cm)"
     if case == "pose_time_forward_0.2s":
+        g = {k: v for k, v in m.get("gate", {}).items() if k != "acquiring"}
+        return (f"rejected: gate {g}; {m['predicted_rows_0.3s']} periods predicted in 0.3 s; "
+                f"{'hold' if m['hold'] else 'no hold'}; max x/y error {_f(m['max_xy_err_m'] * 100, 1)} cm")
+    if case == "pose_time_forward_40ms":
         g = m.get("gate", {})
         return (f"accepted; then {m['real_poses_rejected_behind_it']} real poses rejected behind it "
                 f"({g.get('time_backwards', 0)} time_backwards, {g.get('not_newer', 0)} not_newer) and "
@@ -86,8 +90,9 @@ def measured_text(case: str, m: dict) -> str:
                 f"{m['summary_on_disk_status']} (live {m['summary_on_disk_live']}); {m['csv_rows_on_disk']} rows on disk")
     if case == "disk_full_transient":
         return (f"exit {m['rc']}, {m['status']}; {m['rows_missing_from_csv']} rows missing from flight.csv "
-                f"(gap {m['csv_gaps_s']} s), summary counts rows_dropped {m['rows_dropped']}, flush failures "
-                f"{m['log'].get('flush_failures')}; event: \"{m['event']}\"")
+                f"(gap {m['csv_gaps_s']} s); the summary counts rows_lost {m['log'].get('rows_lost')} "
+                f"(rows on disk {m['log'].get('rows_on_disk')}), flush failures {m['log'].get('flush_failures')}; "
+                f"event during the flight: \"{m['event']}\"")
     if case == "cpu_starvation":
         return (f"hog {_f(m['hog_cpu_share'] * 100, 0)} % of a core on the agent's; {m['late_poses']} late + "
                 f"{m['skipped_poses']} skipped poses of {m['periods']} periods, {m['overruns']} overruns, compute "

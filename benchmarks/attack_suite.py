@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from tests.attack_rig import fly  # noqa: E402
-from tests.test_attack_suite import EXPECTED, EXPECTED_SIGNED, IN_PATH  # noqa: E402
+from tests.test_attack_suite import EXPECTED, EXPECTED_SIGNED, FLOOD_RATE_HZ, IN_PATH  # noqa: E402
 
 UNSIGNED_IN_PATH = {
     "in_path_commands_no_signing": (IN_PATH + ["--inject", "commands", "--sysid", "250"], {},
@@ -64,6 +64,9 @@ def main() -> None:
     rows = []
     cases = []
     for name, (attack, mitm, _, expect) in EXPECTED.items():
+        if name == "fuzz_flood":  # the rate the issue measured (the suite uses less, see there)
+            attack = [("5000" if x == FLOOD_RATE_HZ else x) for x in attack]
+            attack = [("3" if (i and attack[i - 1] == "--duration") else x) for i, x in enumerate(attack)]
         cases.append((name, "off", expect, dict(attack=attack, mitm=mitm), clean))
     for name, (link, _, expect) in EXPECTED_SIGNED.items():
         link = [x.replace("{wrong_key}", str(wrong)) for x in link]

@@ -16,6 +16,10 @@ import pytest
 
 from tests.attack_rig import fly
 
+# the flood's rate per port in the suite: at 5,000/s (15k/s in all, the rate the issue measured;
+# benchmarks/attack_suite.py flies that) the attacker's own Python loop takes one of the two
+# cores, and the flight then measures CPU starvation (tests/test_fault_matrix.py), not parsing
+FLOOD_RATE_HZ = "2000"
 # case -> (attacker argv or None, mitm argv or None, what must be counted, the reaction)
 EXPECTED = {
     "forged_poses_sysid99": (["forge-poses", "--port", "{pose}", "--sysid", "99", "--rate-hz", "100",
@@ -48,7 +52,7 @@ EXPECTED = {
                       ("vehicle_link", "foreign_address"),
                       "the same at 10k/s: no offboard loss"),
     "fuzz_flood": (["fuzz", "--port", "{pose}", "--port", "{link}", "--port", "{vehicle}",
-                    "--rate-hz", "5000", "--duration", "3"], None,
+                    "--rate-hz", FLOOD_RATE_HZ, "--duration", "4"], None,
                    ("pose_source", "foreign_address"),
                    "random and bit-flipped frames to all three ports: no crash, flight unaffected, counted"),
 }

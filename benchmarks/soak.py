@@ -109,22 +109,7 @@ def trend_word(fit: dict, span: float) -> str:
 
 
 # ----------------------------------------------------------------------------- the flight
-def _rss_kb(pid: int) -> int | None:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1])
-    except OSError:
-        return None
-    return None
-
-
-def _cpu_s(pid: int) -> float | None:
-    try:
-        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
-    except (OSError, IndexError, ValueError):
-        return None
+from tests.fault_rig import cpu_seconds as _cpu_s, rss_kb as _rss_kb  # noqa: E402  (/proc readers)
 
 
 def _csv_tail_time(path: Path) -> float | None:

@@ -109,29 +109,7 @@ def trend_word(fit: dict, span: float) -> str:
 
 
 # ----------------------------------------------------------------------------- the flight
-from tests.fault_rig import cpu_seconds as _cpu_s, rss_kb as _rss_kb  # noqa: E402  (/proc readers)
-
-
-def _csv_tail_time(path: Path) -> float | None:
-    try:
-        with open(path, "rb") as fh:
-            header = fh.readline().decode().strip().split(",")
-            fh.seek(0, os.SEEK_END)
-            fh.seek(max(0, fh.tell() - 8192))
-            lines = fh.read().decode(errors="replace").split("\n")[1:-1]
-    except OSError:
-        return None
-    if "t_mission_s" not in header:
-        return None
-    j = header.index("t_mission_s")
-    for ln in reversed(lines):
-        cells = ln.split(",")
-        if len(cells) == len(header):
-            try:
-                return float(cells[j])
-            except ValueError:
-                return None
-    return None
+from tests.fault_rig import cpu_seconds as _cpu_s, last_csv_time, rss_kb as _rss_kb  # noqa: E402
 
 
 def fly_soak(out: Path, laps: int, speed: float, sample_s: float, quiet: bool = False) -> dict:
@@ -158,7 +136,7 @@ def fly_soak(out: Path, laps: int, speed: float, sample_s: float, quiet: bool = 
             next_print = 0.0
             while proc.poll() is None:
                 now = time.monotonic() - t0
-                samples.append({"wall_s": round(now, 2), "mission_s": _csv_tail_time(log_dir / "flight.csv"),
+                samples.append({"wall_s": round(now, 2), "mission_s": last_csv_time(log_dir / "flight.csv", "t_mission_s"),
                                 "agent_rss_kb": _rss_kb(proc.pid), "sim_rss_kb": _rss_kb(sim.pid),
                                 "agent_cpu_s": _cpu_s(proc.pid), "sim_cpu_s": _cpu_s(sim.pid),
                                 "load1": os.getloadavg()[0]})

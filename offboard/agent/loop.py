@@ -314,7 +314,9 @@ class Agent(SupervisionMixin, RecordingMixin):
         """The pose if the plausibility gate accepts it, else None (rejection counted)."""
         if pose is None:
             return None
-        if self.gate.check(pose, time.monotonic(), self.estimator.state, self._vehicle_now_s()) is None:
+        gate = self.gate  # the vehicle's clock bounds only the first lock: not looked up after it
+        vehicle_now = math.nan if gate.locked else self._vehicle_now_s()
+        if gate.check(pose, time.monotonic(), self.estimator.state, vehicle_now) is None:
             return pose
         self.counts["rejected_poses"] += 1
         return None

@@ -58,21 +58,26 @@ def main() -> None:
     write_key(wrong, generate_key())
     t0 = time.monotonic()
     clean = fly(tmp / "clean")
-    clean_signed = fly(tmp / "clean_signed", key=str(key))
-    print(f"clean flight: {clean.summary['status']}, RMSE {clean.rmse_m * 1e3:.2f} mm; signed: "
-          f"{clean_signed.summary['status']}, RMSE {clean_signed.rmse_m * 1e3:.2f} mm", flush=True)
+    clean_mitm = fly(tmp / "clean_mitm", mitm=["--delay", "1.5", "--duration", "0"])  # the mitm cases' reference
+    # the link-mitm cases' references: through the same vehicle-link proxy, forging nothing
+    link_proxy = ["--delay", "1.5", "--duration", "0"]
+    clean_link = fly(tmp / "clean_link", link_mitm=link_proxy)
+    clean_signed = fly(tmp / "clean_signed", link_mitm=link_proxy, key=str(key))
+    print(f"clean flight: {clean.summary['status']}, RMSE {clean.rmse_m * 1e3:.2f} mm; through the pose proxy: "
+          f"{clean_mitm.rmse_m * 1e3:.2f} mm; through the link proxy: {clean_link.rmse_m * 1e3:.2f} mm, "
+          f"signed: {clean_signed.summary['status']}, RMSE {clean_signed.rmse_m * 1e3:.2f} mm", flush=True)
     rows = []
     cases = []
     for name, (attack, mitm, _, expect) in EXPECTED.items():
         if name == "fuzz_flood":  # the rate the issue measured (the suite uses less, see there)
             attack = [("5000" if x == FLOOD_RATE_HZ else x) for x in attack]
             attack = [("3" if (i and attack[i - 1] == "--duration") else x) for i, x in enumerate(attack)]
-        cases.append((name, "off", expect, dict(attack=attack, mitm=mitm), clean))
+        cases.append((name, "off", expect, dict(attack=attack, mitm=mitm), clean_mitm if mitm else clean))
     for name, (link, _, expect) in EXPECTED_SIGNED.items():
         link = [x.replace("{wrong_key}", str(wrong)) for x in link]
         cases.append((name, "on", expect, dict(link_mitm=link, key=str(key)), clean_signed))
     for name, (link, sim, expect) in UNSIGNED_IN_PATH.items():
-        cases.append((name, "off", expect, dict(link_mitm=link, sim=sim), clean))
+        cases.append((name, "off", expect, dict(link_mitm=link, sim=sim), clean_link))
     for name, signing, expect, kw, ref in cases:
         if a.cases and name not in a.cases:
             continue

@@ -7,7 +7,7 @@ import importlib
 import sys
 
 # Order shown in --help. Each name is a module offboard.commands.<name>.
-COMMANDS = ("fly", "missions", "sim", "check", "keygen", "provision", "compare", "tune", "wind",
+COMMANDS = ("fly", "missions", "sim", "check", "mocap", "keygen", "provision", "compare", "sweep", "tune", "wind",
             "bench")
 
 

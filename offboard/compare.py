@@ -5,19 +5,22 @@ four channels roll, pitch, yaw, z (height up), a seed (wind and FQL exploration)
 per control period dt (frames: plant NED/FRD; channel measurements Euler ZYX and h = -d):
 
     measure (roll, pitch, yaw, h, Euler rates, rotor speeds) of the true plant
+    (the scenario's ``vehicle`` or the paper's, with its bias)
     e = r - y per channel (yaw wrapped to [-pi, pi))
     v = controller.update(e, dt)                     (offboard.control)
     U = FL(v, state) with the NOMINAL model          (3.1.17)
     rotor speeds = nominal mixer^-1(U)  -> true plant step with the wind at t
+    (timed plant events of the scenario, simulator.events, applied before the step they fall in)
 
 Also the relay experiment of the Z-N tuning on the nominal plant (:func:`relay_on_plant`),
-and the batch/sweep drivers used by ``fqlsni compare``.
+and the sweep table and CSV/Markdown helpers of ``fqlsni compare``
+(the runs are flown by :mod:`offboard.study`).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -26,16 +29,20 @@ from offboard.control import make_channel_controller
 from offboard.control.channels import ChannelSpec, channel_specs
 from offboard.control.feedback_linearisation import FeedbackLinearisation
 from offboard.control.fql import FQLConfig
+from offboard.control.fql_stiffness import StiffnessConfig
+from offboard.control.gains import load_gains
 from offboard.control.sni import SNIController
 from offboard.control.tuning import p0_of, triple_pole_gains
 from offboard.control.ziegler_nichols import RelayResult, relay_experiment
 from offboard.scenario import PAPER_CHANNELS, Scenario
+from simulator.events import EventSchedule
 from simulator.mixer import Mixer
 from simulator.params import VehicleParams
 from simulator.plant import PlantState, Quadrotor
 from simulator.wind import WindField
 
-CONTROLLERS = ("fql-sni", "fuzzy-sni", "sni", "pid")
+CONTROLLERS = ("fql-sni", "fuzzy-sni", "sni", "pid", "fql-stiffness")
+ADAPTIVE = ("fql-sni", "fuzzy-sni", "fql-stiffness")  # compared against the fixed SNI (offboard.statistics)
 FL_MODES = ("paper", "exact")  # (3.1.17) as written, or with the Euler kinematics inverted too
 TWO_PI = 2.0 * math.pi
 
@@ -49,15 +56,20 @@ class PaperLoop:
 
     def __init__(self, nominal: VehicleParams | None = None, bias_fraction: float = 0.0,
                  wind: WindField | None = None, physics_rate_hz: float = 1000.0,
-                 initial_altitude_m: float = 1.0, fl: str = "paper") -> None:
+                 initial_altitude_m: float = 1.0, fl: str = "paper", events=(),
+                 plant: VehicleParams | None = None) -> None:
+        """``nominal``: the controller's model (FL, mixer; default the paper's vehicle);
+        ``plant``: the true vehicle before the bias and the events (default ``nominal``)."""
         if fl not in FL_MODES:
             raise ValueError(f"unknown feedback linearisation {fl!r} (known: {', '.join(FL_MODES)})")
         self.fl_mode = fl
         self.nominal = nominal if nominal is not None else VehicleParams()
-        true_params = self.nominal.with_bias(bias_fraction) if bias_fraction else self.nominal
+        base = plant if plant is not None else self.nominal
+        true_params = base.with_bias(bias_fraction) if bias_fraction else base
         # start hovering: rotors at the TRUE plant's hover speed (trimmed before t = 0)
         start = PlantState.hovering(true_params, altitude_m=initial_altitude_m)
         self.plant = Quadrotor(true_params, physics_rate_hz=physics_rate_hz, state=start)
+        self.events = EventSchedule(events, true_params)
         self.fl = FeedbackLinearisation(self.nominal)
         self.mixer = Mixer(self.nominal)
         self.wind = wind
@@ -91,6 +103,8 @@ class PaperLoop:
                                      float(w_b[0]), float(w_b[1]), float(w_b[2]), self.omega_r)
         w = self.mixer.rotor_speeds_for(u)
         wind = self.wind.at(self.t_s) if self.wind is not None else (0.0, 0.0, 0.0)
+        if self.events.pending:
+            self.events.apply_due(self.plant, self.t_s)
         self.plant.step(w, dt_s, wind)
         self.t_s += dt_s
         self.measure()
@@ -110,8 +124,10 @@ class RunResult:
     u: np.ndarray  # (n, 4) U1 N, U2..U4 N m
     v: np.ndarray  # (n, 4) v_roll, v_pitch, v_yaw, v_z
     wind: np.ndarray  # (n, 3) NED m/s
-    gains: dict[str, np.ndarray]  # per channel: (n, 2) gamma-like, tau-like (for logs/plots)
+    gains: dict[str, np.ndarray]  # per channel: (n, 3) gamma-like, tau-like, kappa (for logs/plots)
     metrics: dict[str, dict[str, float]] = field(default_factory=dict)
+    diagnostics: dict[str, dict[str, float]] = field(default_factory=dict)  # per channel (learner_diagnostics)
+    events: list = field(default_factory=list)  # (plant time s, PlantEvent) fired
     diverged: bool = False
     nonfinite_events: int = 0
 
@@ -120,16 +136,70 @@ def make_wind_field(scenario: Scenario, seed: int) -> WindField | None:
     return None if scenario.wind is None else WindField(scenario.wind, dt_s=scenario.dt_s, seed=seed)
 
 
-def _gain_pair(g: dict) -> tuple[float, float]:
+def scenario_loop(scenario: Scenario, seed: int = 0, fl: str = "paper") -> PaperLoop:
+    """The loop of one run: the scenario's true plant (its ``vehicle`` or the paper's, its bias,
+    events and the seed's wind: paired design, the same for every controller), the paper's
+    vehicle as the controller's FL and mixer model."""
+    return PaperLoop(bias_fraction=scenario.bias_fraction, wind=make_wind_field(scenario, seed),
+                     physics_rate_hz=scenario.physics_rate_hz, initial_altitude_m=scenario.initial_altitude_m,
+                     fl=fl, events=scenario.events, plant=scenario.plant_vehicle)
+
+
+def _gain_triple(g: dict) -> tuple[float, float, float]:
     if "gamma" in g:
-        return g["gamma"], g["tau_s"]
-    return g.get("kp", math.nan), g.get("kd", math.nan)
+        return g["gamma"], g["tau_s"], g["kappa"]
+    return g.get("kp", math.nan), g.get("kd", math.nan), g.get("ki", math.nan)
+
+
+def _gain_reader(ctrl):
+    """A call returning the (gamma, tau, kappa)-like triple of ``ctrl`` now: the SNI's
+    attributes directly where there is one (no gains() dict per step), else _gain_triple."""
+    sni = getattr(ctrl, "sni", ctrl)
+    if isinstance(sni, SNIController):
+        return lambda: (sni.gamma, sni.tau_s, sni.kappa)
+    return lambda: _gain_triple(ctrl.gains())
+
+
+def _padded(rows: list, shape: tuple, fill: float) -> np.ndarray:
+    """The recorded rows, padded with ``fill`` to ``shape`` (a run that diverged stops early)."""
+    out = np.full(shape, fill)
+    if rows:
+        out[:len(rows)] = rows
+    return out
+
+
+DIAGNOSTIC_COLUMNS = ("gamma_final", "tau_final_s", "kappa_final", "projections", "guard_violations",
+                      "mean_abs_action")
+
+
+def learner_diagnostics(ctrl, record: np.ndarray, guard) -> dict[str, float]:
+    """Final gains, guard projections, steps whose recorded gains left the guard box (must be
+    0) and the mean |action| of one channel's controller (NaN where they do not apply)."""
+    fin = record[np.all(np.isfinite(record), axis=1)]
+    last = fin[-1] if fin.size else np.full(3, math.nan)
+    out = dict.fromkeys(DIAGNOSTIC_COLUMNS, math.nan)
+    sni = getattr(ctrl, "sni", ctrl if hasattr(ctrl, "projections") else None)
+    if sni is None:
+        return out  # PID
+    out.update(gamma_final=float(last[0]), tau_final_s=float(last[1]), kappa_final=float(last[2]),
+               projections=float(sni.projections))
+    g, t, k = fin[:, 0], fin[:, 1], fin[:, 2]
+    tol = 1e-12
+    outside = ((g < guard.gamma_min * (1 - tol)) | (g > guard.gamma_max * (1 + tol)) | (t < guard.tau_min_s * (1 - tol))
+               | (t > guard.tau_max_s * (1 + tol)) | (k < guard.kappa_min * (1 - tol)) | (k > guard.kappa_max * (1 + tol)))
+    out["guard_violations"] = float(np.count_nonzero(outside))
+    if hasattr(ctrl, "learner"):
+        out["mean_abs_action"] = ctrl.learner.mean_abs_action
+    elif hasattr(ctrl, "agent"):  # fql-sni: mean |a_gamma| in % of gamma0
+        out["mean_abs_action"] = ctrl.abs_action_sum / ctrl.steps if ctrl.steps else 0.0
+    return out
 
 
 def run_scenario(scenario: Scenario, kind: str, seed: int = 0, fql: FQLConfig | None = None,
-                 gains_path=None, fl: str = "paper") -> RunResult:
+                 gains_path=None, fl: str = "paper", stiffness: StiffnessConfig | None = None) -> RunResult:
     """Fly ``scenario`` with ``kind`` controllers on all four channels (seeded); ``gains_path``
-    selects another gains file than the packaged one, ``fl`` the linearisation (FL_MODES)."""
+    selects another gains file than the scenario's (default: the packaged one), ``fl`` the
+    linearisation (FL_MODES), ``stiffness`` the fql-stiffness settings (ablations)."""
     if kind not in CONTROLLERS:
         raise ValueError(f"unknown controller {kind!r} (known: {', '.join(CONTROLLERS)})")
     dt = scenario.dt_s
@@ -138,22 +208,21 @@ def run_scenario(scenario: Scenario, kind: str, seed: int = 0, fql: FQLConfig | 
     refs = {ch: scenario.references[ch].values(t) for ch in PAPER_CHANNELS}
     ref_l = [refs[ch].tolist() for ch in PAPER_CHANNELS]
     # FQL exploration seeds differ per channel but derive from the run seed
-    ctrls = [make_channel_controller(kind, ch, seed=seed * 16 + i, fql=fql, gains_path=gains_path)
+    gains_path = gains_path or scenario.gains_path
+    ctrls = [make_channel_controller(kind, ch, seed=seed * 16 + i, fql=fql, gains_path=gains_path,
+                                     stiffness=stiffness)
              for i, ch in enumerate(PAPER_CHANNELS)]
-    loop = PaperLoop(bias_fraction=scenario.bias_fraction, wind=make_wind_field(scenario, seed),
-                     physics_rate_hz=scenario.physics_rate_hz, initial_altitude_m=scenario.initial_altitude_m,
-                     fl=fl)
-    meas = np.full((n, 4), np.nan)
-    u_rec = np.full((n, 4), np.nan)
-    v_rec = np.full((n, 4), np.nan)
-    w_rec = np.zeros((n, 3))
-    g_rec = np.full((n, 4, 2), np.nan)
+    loop = scenario_loop(scenario, seed, fl)
+    rec_m, rec_u, rec_v, rec_w, rec_g = [], [], [], [], []  # lists: cheaper per step than array rows
+    readers = [_gain_reader(c) for c in ctrls]
+    r_roll, r_pitch, r_yaw, r_z = readers
     diverged = False
     c_roll, c_pitch, c_yaw, c_z = ctrls
+    plant = loop.plant
     for k in range(n):
         roll, pitch, yaw, h = loop.outputs()
-        meas[k] = (roll, pitch, yaw, h)
-        if not (abs(roll) < 3.0 and abs(pitch) < 1.5 and abs(h) < 1e3) or loop.plant.state.on_ground:
+        rec_m.append((roll, pitch, yaw, h))
+        if not (abs(roll) < 3.0 and abs(pitch) < 1.5 and abs(h) < 1e3) or plant.on_ground:
             diverged = True  # flipped, flew away or crashed: the record stops here (NaN after)
             break
         vr = c_roll.update(ref_l[0][k] - roll, dt)
@@ -161,15 +230,23 @@ def run_scenario(scenario: Scenario, kind: str, seed: int = 0, fql: FQLConfig | 
         vy = c_yaw.update(_wrap(ref_l[2][k] - yaw), dt)
         vz = c_z.update(ref_l[3][k] - h, dt)
         u, wind = loop.step(vr, vp, vy, vz, dt)
-        u_rec[k] = u
-        v_rec[k] = (vr, vp, vy, vz)
-        w_rec[k] = wind
-        for i, c in enumerate(ctrls):
-            g_rec[k, i] = _gain_pair(c.gains())
+        rec_u.append(u)
+        rec_v.append((vr, vp, vy, vz))
+        rec_w.append(wind)
+        rec_g.append((r_roll(), r_pitch(), r_yaw(), r_z()))
+    meas = _padded(rec_m, (n, 4), math.nan)
+    u_rec = _padded(rec_u, (n, 4), math.nan)
+    v_rec = _padded(rec_v, (n, 4), math.nan)
+    w_rec = _padded(rec_w, (n, 3), 0.0)
+    g_rec = _padded(rec_g, (n, 4, 3), math.nan)
     meas_d = {ch: meas[:, i] for i, ch in enumerate(PAPER_CHANNELS)}
     res = RunResult(scenario.name, kind, seed, t, refs, meas_d, u_rec, v_rec, w_rec,
                     {ch: g_rec[:, i] for i, ch in enumerate(PAPER_CHANNELS)}, diverged=diverged,
-                    nonfinite_events=sum(c.input_guard.nonfinite_events for c in ctrls))
+                    nonfinite_events=sum(c.input_guard.nonfinite_events for c in ctrls),
+                    events=list(loop.events.fired))
+    table = load_gains(gains_path)
+    res.diagnostics = {ch: learner_diagnostics(c, g_rec[:, i], table[ch].guard)
+                       for i, (ch, c) in enumerate(zip(PAPER_CHANNELS, ctrls))}
     res.metrics = run_metrics(scenario, res)
     return res
 
@@ -200,20 +277,20 @@ def run_metrics(scenario: Scenario, res: RunResult) -> dict[str, dict[str, float
 
 # ----------------------------------------------------------------------------- Z-N on the plant
 def relay_on_plant(spec: ChannelSpec, k_v: float, _sni_tuning=None, relay_fraction: float = 0.1,
-                   duration_s: float = 30.0) -> RelayResult:
+                   duration_s: float = 30.0, vehicle: VehicleParams | None = None) -> RelayResult:
     """Astrom-Hagglund relay on one U-level channel of the NOMINAL nonlinear plant.
 
     The channel gets v = relay - k_v dy/dt (the documented rate loop); the three other
     channels hold hover with SNI controllers at their pole-placement start gains
     (:func:`offboard.control.tuning.triple_pole_gains`), so the experiment does not depend
-    on the outcome of the SNI optimisation.
+    on the outcome of the SNI optimisation. ``vehicle``: that vehicle instead of the paper's.
     """
     if spec.name not in PAPER_CHANNELS:
         raise ValueError(f"relay_on_plant is for the U-level channels, not {spec.name!r}")
-    specs = channel_specs()
+    specs = channel_specs(vehicle)
     hold = {ch: SNIController(triple_pole_gains(p0_of(specs[ch])), v_limit=specs[ch].v_limit)
             for ch in PAPER_CHANNELS if ch != spec.name}
-    loop = PaperLoop()
+    loop = PaperLoop(nominal=vehicle)  # ``vehicle``: tuning another vehicle (its own model and plant)
     h0 = loop.h_m
     dt = 0.01
     idx = PAPER_CHANNELS.index(spec.name)
@@ -235,47 +312,8 @@ def relay_on_plant(spec: ChannelSpec, k_v: float, _sni_tuning=None, relay_fracti
     return relay_experiment(plant_step, dt, relay_fraction * spec.v_limit, duration_s)
 
 
-# ----------------------------------------------------------------------------- batches
-@dataclass(frozen=True)
-class Job:
-    scenario: Scenario
-    controller: str
-    seed: int
-    fql: FQLConfig | None = None
-    tag: str = ""  # sweep label, e.g. "eta=0.1"
-    gains_path: str | None = None
-    fl: str = "paper"
-
-
-def run_job(job: Job) -> RunResult:
-    return run_scenario(job.scenario, job.controller, job.seed, job.fql, job.gains_path, job.fl)
-
-
-def run_jobs(jobs: list[Job], processes: int = 2, on_done=None) -> list[RunResult]:
-    """Run jobs (in a process pool when processes > 1); results in job order."""
-    results: list[RunResult | None] = [None] * len(jobs)
-    if processes <= 1 or len(jobs) <= 1:
-        for i, j in enumerate(jobs):
-            results[i] = run_job(j)
-            if on_done:
-                on_done(i)
-        return results  # type: ignore[return-value]
-    import multiprocessing as mp
-
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-    with ctx.Pool(processes) as pool:
-        for i, r in pool.imap_unordered(_indexed, list(enumerate(jobs))):
-            results[i] = r
-            if on_done:
-                on_done(i)
-    return results  # type: ignore[return-value]
-
-
-def _indexed(item):
-    i, job = item
-    return i, run_job(job)
-
-
+# ----------------------------------------------------------------------------- sweeps, tables, CSV
+# the runs themselves are flown by offboard.study (fqlsni compare and sweep)
 SWEEPS = {
     "eta": ("eta", (0.01, 0.05, 0.1, 0.2, 0.5)),
     "sigma": ("sigma", (0.1, 0.3, 0.5, 0.7, 0.9)),
@@ -283,31 +321,8 @@ SWEEPS = {
 }
 
 
-def sweep_jobs(scenario: Scenario, sweep: str, seeds: int, gains_path: str | None = None,
-               fl: str = "paper") -> list[Job]:
-    """FQL-SNI runs over one parameter of the paper's sensitivity figures."""
-    if sweep not in SWEEPS:
-        raise ValueError(f"unknown sweep {sweep!r} (known: {', '.join(SWEEPS)})")
-    attr, values = SWEEPS[sweep]
-    return [Job(scenario, "fql-sni", s, replace(FQLConfig(), **{attr: v}), tag=f"{sweep}={v}",
-                gains_path=gains_path, fl=fl)
-            for v in values for s in range(seeds)]
-
-
-# ----------------------------------------------------------------------------- tables, CSV
 METRICS = ("so", "settling_s", "rmse", "tv")
 CSV_COLUMNS = ("scenario", "controller", "channel", "seed", "rmse", "so", "settling_s")
-
-
-def metric_rows(results: list[RunResult]) -> list[dict]:
-    """One row per run and channel with the CSV columns."""
-    rows = []
-    for r in results:
-        for ch in PAPER_CHANNELS:
-            m = r.metrics[ch]
-            rows.append({"scenario": r.scenario, "controller": r.controller, "channel": ch, "seed": r.seed,
-                         "rmse": m["rmse"], "so": m["so"], "settling_s": m["settling_s"], "tv": m["tv"]})
-    return rows
 
 
 def write_metrics_csv(path, rows: list[dict], extra: tuple[str, ...] = ()) -> None:
@@ -356,22 +371,23 @@ def aggregate(rows: list[dict]) -> dict[tuple[str, str, str, str], Stat]:
     return out
 
 
-PAPER_LABELS = {"fql-sni": "FQL-SNI", "fuzzy-sni": "Fuzzy-SNI", "sni": "SNI", "pid": "PID"}
+PAPER_LABELS = {"fql-sni": "FQL-SNI", "fuzzy-sni": "Fuzzy-SNI", "sni": "SNI", "pid": "PID",
+                "fql-stiffness": "FQL-stiffness"}
 CHANNEL_UNITS = {"roll": "rad", "pitch": "rad", "yaw": "rad", "z": "m"}
 METRIC_NAMES = {"so": "SO", "settling_s": "t_s", "rmse": "RMSE", "tv": "TV(U)"}
 U_UNITS = {"z": "N", "roll": "N m", "pitch": "N m", "yaw": "N m"}
 
 
-def markdown_tables(stats: dict, scenario_names, seeds: int) -> str:
+def markdown_tables(stats: dict, scenario_names, seeds: int, kinds=CONTROLLERS) -> str:
     """The comparison in the layout of the paper's Tables II/III, as Markdown."""
     out = []
     for name in scenario_names:
         out.append(f"**{name}** ({seeds} seed(s), mean ± sample std; n/s = never settled)\n")
-        out.append("| channel | metric | " + " | ".join(PAPER_LABELS[c] for c in CONTROLLERS) + " | units |")
-        out.append("|---|---|" + "---:|" * len(CONTROLLERS) + "---|")
+        out.append("| channel | metric | " + " | ".join(PAPER_LABELS[c] for c in kinds) + " | units |")
+        out.append("|---|---|" + "---:|" * len(kinds) + "---|")
         for ch in PAPER_CHANNELS:
             for m in METRICS:
-                cells = [stats[(name, c, ch, m)].text() for c in CONTROLLERS]
+                cells = [stats[(name, c, ch, m)].text() for c in kinds]
                 unit = {"settling_s": "s", "tv": U_UNITS[ch]}.get(m, CHANNEL_UNITS[ch])
                 out.append(f"| {ch} | {METRIC_NAMES[m]} | " + " | ".join(cells) + f" | {unit} |")
         out.append("")

@@ -9,7 +9,8 @@ import numpy as np
 
 from offboard.scenario import PAPER_CHANNELS
 
-LABELS = {"fql-sni": "FQL-SNI", "fuzzy-sni": "Fuzzy-SNI", "sni": "SNI", "pid": "PID"}
+LABELS = {"fql-sni": "FQL-SNI", "fuzzy-sni": "Fuzzy-SNI", "sni": "SNI", "pid": "PID",
+          "fql-stiffness": "FQL-stiffness"}
 UNITS = {"roll": "rad", "pitch": "rad", "yaw": "rad", "z": "m (height up)"}
 
 
@@ -112,7 +113,7 @@ def gains_figure(results, path: Path) -> Path:
     plt = _plt()
     fig, axes = plt.subplots(4, 1, figsize=(9, 8), sharex=True)
     for r in results:
-        if r.controller not in ("fql-sni", "fuzzy-sni") or r.seed != results[0].seed:
+        if r.controller not in ("fql-sni", "fuzzy-sni", "fql-stiffness") or r.seed != results[0].seed:
             continue
         for ax, ch in zip(axes, PAPER_CHANNELS):
             ax.plot(r.t_s, r.gains[ch][:, 0], lw=0.8, label=LABELS[r.controller])
@@ -140,6 +141,48 @@ def sweep_figure(values, stats: dict, name: str, path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("RMSE")
     fig.suptitle(f"FQL-SNI RMSE against {name}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def windowed_rmse_figure(results, path: Path, window_s: float = 2.0) -> Path:
+    """RMSE in consecutive 2 s windows against time, mean over seeds, for the fixed SNI and
+    each learner (PID left out), per channel; the scenario's plant events as vertical lines."""
+    from offboard.metrics import tracking_error
+    from offboard.statistics import windowed_rmse
+
+    curves: dict = {}
+    for r in results:
+        for ch in PAPER_CHANNELS:
+            e = tracking_error(r.ref[ch], r.meas[ch], wrap=(ch == "yaw"))
+            c, v = windowed_rmse(r.t_s, e, window_s)
+            curves.setdefault(r.controller, {}).setdefault(ch, []).append((c, v))
+    mean = {k: {ch: (cv[0][0], np.nanmean(np.vstack([v for _, v in cv]), axis=0)) for ch, cv in chans.items()}
+            for k, chans in curves.items()}
+    return windowed_curves_figure(mean, [t for t, _ in results[0].events], len({r.seed for r in results}),
+                                  results[0].scenario, path, window_s)
+
+
+def windowed_curves_figure(curves: dict, events_s, n_seeds: int, scenario: str, path: Path,
+                           window_s: float = 2.0) -> Path:
+    """The windowed-RMSE figure from {controller: {channel: (window centres s, mean RMSE)}}."""
+    plt = _plt()
+    fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    kinds = [k for k in curves if k != "pid"]
+    for ax, ch in zip(axes, PAPER_CHANNELS):
+        for kind in kinds:
+            if ch in curves[kind]:
+                c, v = curves[kind][ch]
+                ax.plot(c, v, marker="o", ms=3, lw=1.0, label=LABELS.get(kind, kind))
+        for t_ev in events_s:
+            ax.axvline(t_ev, color="k", ls=":", lw=0.8)
+        ax.set_ylabel(f"RMSE {ch} [{UNITS[ch]}]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(ncol=4, fontsize=8)
+    axes[-1].set_xlabel(f"t [s] (window centre, {window_s:g} s windows; dotted: plant events)")
+    fig.suptitle(f"Windowed RMSE, mean over {n_seeds} seed(s): {scenario}")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 CHANNELS = ("x", "y", "h", "roll", "pitch", "yaw")
 ANGLE_CHANNELS = ("roll", "pitch", "yaw")
-CONTROLLERS = ("fql-sni", "fuzzy-sni", "sni", "pid")
+CONTROLLERS = ("fql-sni", "fuzzy-sni", "sni", "pid", "fql-stiffness")
 SETPOINTS = ("attitude", "rates")
 PHASE_KINDS = ("arm", "takeoff", "track", "hold", "land")
 

@@ -4,7 +4,13 @@ A scenario file (see ``offboard/scenarios/nominal.toml``) has a ``[scenario]`` t
 (name, description, duration_s, control_rate_hz, physics_rate_hz, initial_altitude_m),
 one ``[reference.<channel>]`` table for each of roll, pitch, yaw, z, and an optional
 ``[disturbance]`` table (bias_fraction on mass and inertias of the TRUE plant, and
-``[disturbance.wind]`` / ``.gust`` / ``.dryden`` for :mod:`simulator.wind`). Unknown keys,
+``[disturbance.wind]`` / ``.gust`` / ``.dryden`` for :mod:`simulator.wind`), optional
+``[[event]]`` tables (timed plant events, :mod:`simulator.events`: a payload step, a rotor
+that degrades; times in s of scenario time) and an optional ``gains`` key in ``[scenario]``
+(a gains file, relative to the scenario file, that every controller of the scenario starts
+from; ``fqlsni compare --gains`` overrides it) and an optional ``vehicle`` key (a vehicle file,
+:func:`simulator.params.load_vehicle`, relative to the scenario file: the TRUE plant's vehicle
+before the bias and the events; the controller's FL and mixer keep the paper's). Unknown keys,
 missing keys and non-physical numbers are errors naming the file and the key.
 
 Reference kinds (angles rad, z = height up m):
@@ -18,11 +24,13 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from simulator.events import PlantEvent, parse_event
+from simulator.params import VehicleParams, load_vehicle
 from simulator.wind import DrydenConfig, GustConfig, WindConfig
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
@@ -79,6 +87,10 @@ class Scenario:
     references: dict[str, Reference]
     bias_fraction: float = 0.0
     wind: WindConfig | None = None
+    events: tuple[PlantEvent, ...] = ()
+    gains_path: str | None = None  # gains file every controller starts from (None: the packaged one)
+    vehicle_path: str | None = None  # the true plant's vehicle file (None: the paper's vehicle)
+    plant_vehicle: VehicleParams | None = None  # loaded from vehicle_path (before bias and events)
     source: str = ""
     raw: dict = field(default_factory=dict, repr=False)
 
@@ -90,7 +102,6 @@ class Scenario:
         if not (math.isfinite(duration_s) and duration_s > 0):
             raise ValueError(f"duration must be a positive number of seconds, got {duration_s!r}")
         _check_duration(duration_s, self.control_rate_hz, "duration")
-        from dataclasses import replace
         return replace(self, duration_s=float(duration_s))
 
 
@@ -203,13 +214,13 @@ def _wind(d: dict, where: str) -> WindConfig | None:
 
 def parse_scenario(data: dict, source: str = "scenario") -> Scenario:
     """Validate a parsed scenario document (see the module docstring)."""
-    _check_keys(data, {"scenario", "reference", "disturbance"}, source)
+    _check_keys(data, {"scenario", "reference", "disturbance", "event"}, source)
     s = data.get("scenario")
     if not isinstance(s, dict):
         raise ValueError(f"{source}: missing [scenario] table")
     where = f"{source} [scenario]"
     _check_keys(s, {"name", "description", "duration_s", "control_rate_hz", "physics_rate_hz",
-                    "initial_altitude_m"}, where)
+                    "initial_altitude_m", "gains", "vehicle"}, where)
     name = s.get("name")
     if not isinstance(name, str) or not name:
         raise ValueError(f"{where}: 'name' must be a non-empty string")
@@ -238,15 +249,46 @@ def parse_scenario(data: dict, source: str = "scenario") -> Scenario:
         references=refs,
         bias_fraction=bias,
         wind=_wind(dist, f"{source} [disturbance]"),
+        events=_events(data.get("event", []), source),
+        gains_path=_scenario_file(s, "gains", where, source),
+        vehicle_path=_scenario_file(s, "vehicle", where, source),
         source=source,
         raw=data,
     )
+    if sc.vehicle_path is not None:
+        try:
+            vehicle = load_vehicle(sc.vehicle_path)
+        except ValueError as exc:
+            raise ValueError(f"{where}: 'vehicle': {exc}") from None
+        sc = replace(sc, plant_vehicle=vehicle)
     if sc.physics_rate_hz < sc.control_rate_hz:
         raise ValueError(f"{where}: physics_rate_hz must be >= control_rate_hz")
     if sc.physics_rate_hz > MAX_PHYSICS_RATE_HZ:
         raise ValueError(f"{where}: physics_rate_hz must be <= {MAX_PHYSICS_RATE_HZ:g}")
     _check_duration(sc.duration_s, sc.control_rate_hz, where)
     return sc
+
+
+def _events(tables, source: str) -> tuple[PlantEvent, ...]:
+    if not isinstance(tables, list):
+        raise ValueError(f"{source}: 'event' must be an array of tables [[event]]")
+    return tuple(sorted((parse_event(t, f"{source} [[event]] #{i + 1}") for i, t in enumerate(tables)),
+                        key=lambda e: e.t_s))
+
+
+def _scenario_file(s: dict, key: str, where: str, source: str) -> str | None:
+    """The file named by [scenario] ``key`` (``gains``, ``vehicle``), relative to the scenario file."""
+    if key not in s:
+        return None
+    g = s[key]
+    if not isinstance(g, str) or not g:
+        raise ValueError(f"{where}: '{key}' must be a file name, got {_short(g)}")
+    p = Path(g)
+    if not p.is_absolute():
+        p = (Path(source).parent if source not in ("", "scenario") else SCENARIO_DIR) / p
+    if not p.is_file():
+        raise ValueError(f"{where}: '{key}': {key} file {p} not found")
+    return str(p)
 
 
 def _check_duration(duration_s: float, control_rate_hz: float, where: str) -> None:

@@ -37,6 +37,14 @@ def _sysid(text: str) -> int:
     return v
 
 
+def _event(text: str):
+    from simulator.events import parse_event_text
+    try:
+        return parse_event_text(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The simulator's options (shared by ``python -m simulator`` and ``fqlsni sim``)."""
     p.add_argument("--speed", type=float, default=1.0, help="simulated time per wall time (K x real time)")
@@ -48,6 +56,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--own-position", action="store_true",
                    help="the vehicle estimates its own position (no pose forwarding needed)")
     p.add_argument("--vehicle", default=None, help="TOML file with vehicle parameters")
+    p.add_argument("--preflight-s", type=float, default=None, metavar="S",
+                   help="boot: arming refused (PX4's 'Resolve system health failures first'), no attitude "
+                        "telemetry until shortly before, for S simulated seconds (default 36.5, PX4 v1.15.4 "
+                        "SIH as measured; the built-in simulator of `fqlsni fly` uses 3)")
+    p.add_argument("--event", action="append", type=_event, default=[], metavar="T:KIND[:K=V,...]",
+                   help="timed plant event at T s simulated time since boot (repeatable; simulator.events), "
+                        "e.g. 10:rotor:rotor=1,efficiency=0.75 or 8:payload:mass_fraction=0.4")
     g = p.add_argument_group("ports (PX4 SITL layout by default, loopback only)")
     g.add_argument("--host", default="127.0.0.1", help="address of the clients")
     g.add_argument("--bind", default="127.0.0.1", help="address the vehicle binds (0.0.0.0 to expose)")
@@ -77,10 +92,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     f.add_argument("--fault-no-heartbeat", action="store_true")
     f.add_argument("--param", action="append", type=_param_pair, default=[], metavar="NAME=VALUE",
                    help="set a PX4 parameter at boot (repeatable)")
+    from simulator.hil.cli import add_hil_arguments
+    add_hil_arguments(p)
 
 
 def sim_config_from_args(args):
     """A validated ``simulator.launch.SimConfig`` from parsed arguments."""
+    from simulator.boot import PX4_SIH_PREFLIGHT_S
     from simulator.launch import FaultConfig, SimConfig
     faults = FaultConfig(pose_rate_hz=args.fault_pose_rate_hz, pose_latency_ms=args.fault_pose_latency_ms,
                          pose_dropout=args.fault_pose_dropout, link_delay_ms=args.fault_link_delay_ms,
@@ -92,7 +110,8 @@ def sim_config_from_args(args):
                      host=args.host, bind_host=args.bind, own_position=args.own_position,
                      pose_position_std_m=args.pose_noise_m, pose_attitude_std_deg=args.pose_noise_deg,
                      vehicle_file=args.vehicle, faults=faults, allow_sysids=tuple(args.allow_sysid),
-                     signing_key=args.signing_key, truth_log=args.truth_log).validate()
+                     signing_key=args.signing_key, truth_log=args.truth_log,
+                     preflight_s=PX4_SIH_PREFLIGHT_S if args.preflight_s is None else args.preflight_s).validate()
 
 
 def vehicle_config(sim):
@@ -117,15 +136,21 @@ def vehicle_config(sim):
         own_position=sim.own_position, pose=pose, link_delay_s=f.link_delay_ms * 1e-3,
         link_loss=f.link_loss, no_heartbeat=f.no_heartbeat, param_overrides=dict(f.param_overrides),
         allow_sysids=frozenset(sim.allow_sysids) if sim.allow_sysids else None,
-        signing_key=sim.signing_key, truth_log=sim.truth_log)
+        signing_key=sim.signing_key, truth_log=sim.truth_log, preflight_s=sim.preflight_s)
 
 
 def run(args) -> int:
     """Run the vehicle until SIGINT/SIGTERM; print where it listens and, at the end, stats."""
     from simulator.launch import READY_TAG, STATS_TAG
+    if getattr(args, "px4", None):  # PX4 SITL is the firmware, our plant its physics (simulator.hil)
+        from simulator.hil.cli import run_hil
+        return run_hil(args)
     try:
         sim = sim_config_from_args(args)
         vcfg = vehicle_config(sim)
+        if getattr(args, "event", None):
+            import dataclasses
+            vcfg = dataclasses.replace(vcfg, events=tuple(args.event))
         from simulator.vehicle import SimVehicle
         vehicle = SimVehicle(vcfg)
     except (ValueError, OSError) as exc:
@@ -137,6 +162,8 @@ def run(args) -> int:
         print(f"{READY_TAG} {json.dumps(ep)}", flush=True)
         print(f"simulated PX4 quadrotor sysid {sim.sysid}, speed x{sim.speed:g}, wind {sim.wind}, "
               f"uncertainty {sim.uncertainty:g}", file=sys.stderr)
+        print(f"  boot:         preflight {sim.preflight_s:g} s (simulated): arming refused, no ATTITUDE until "
+              f"{v.boot.attitude_ready_s:g} s (--preflight-s)", file=sys.stderr)
         print(f"  offboard API: vehicle {sim.bind_host}:{ep['vehicle_port']} -> client "
               f"udpin://{sim.host}:{sim.offboard_port}", file=sys.stderr)
         if sim.gcs_port:

@@ -19,8 +19,9 @@ from numba import njit
 
 N_STATE = 17
 (P_M, P_IXX, P_IYY, P_IZZ, P_JR, P_KM, P_KF, P_L, P_G, P_CDX, P_CDY, P_CDZ,
- P_CAX, P_CAY, P_CAZ, P_CPX, P_CPY, P_CPZ, P_WMIN, P_WMAX, P_TAU) = range(21)
-N_PARAM = 21
+ P_CAX, P_CAY, P_CAZ, P_CPX, P_CPY, P_CPZ, P_WMIN, P_WMAX, P_TAU,
+ P_E1, P_E2, P_E3, P_E4) = range(25)
+N_PARAM = 25  # P_E1..P_E4: per-rotor efficiency on kf and km (1 = healthy; simulator.events)
 
 
 @njit(cache=True)
@@ -55,7 +56,8 @@ def derivative(x, cmd, wind, p, lag, dx):
     km = p[P_KM]
     arm = p[P_L]
     m = p[P_M]
-    s1, s2, s3, s4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
+    # squared speeds weighted by each rotor's efficiency (thrust kf and drag km scale together)
+    s1, s2, s3, s4 = p[P_E1] * w1 * w1, p[P_E2] * w2 * w2, p[P_E3] * w3 * w3, p[P_E4] * w4 * w4
     u1 = kf * (s1 + s2 + s3 + s4)
     u2 = arm * kf * (s2 - s4)
     u3 = arm * kf * (s3 - s1)

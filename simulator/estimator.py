@@ -1,16 +1,19 @@
 """The onboard state estimate, as the simulated PX4 firmware sees its own state.
 
 - Attitude and body rates: always from onboard sensing (the true attitude with a small
-  random rotation error and gyro noise), valid ``ATTITUDE_INIT_S`` after boot (EKF2's tilt
-  alignment).
+  random rotation error and gyro noise), valid ``attitude_init_s`` after boot (the boot
+  model's ``attitude_ready_s``, ``simulator.boot``: PX4 SIH publishes its attitude ~34 s
+  after boot).
 - Position and velocity (NED): from external vision, fused as EKF2 does when
   EKF2_EV_CTRL asks for it (bit 0 horizontal position, bit 1 vertical position, bit 2
   velocity, bit 3 yaw). Between vision samples the position is propagated with the
   accelerometer (true acceleration plus noise); each sample corrects the estimate against
   the estimate ``EKF2_EV_DELAY`` ms in the past (EKF2's delayed-horizon fusion), so a wrong
   delay setting shows as lag. Without vision height, a barometer (true height with noise)
-  gives the vertical channel when EKF2_HGT_REF is not vision. The horizontal position stays
-  valid for EKF2_NOAID_TOUT after the last fused sample (dead reckoning), then is invalid.
+  gives the vertical channel when EKF2_HGT_REF is not vision, and takes it over when vision
+  height stops for VISION_HEIGHT_LOST_S (EKF2 fuses the barometer too, EKF2_BARO_CTRL = 1):
+  the height stays valid. The horizontal position stays valid for EKF2_NOAID_TOUT after the
+  last fused sample (dead reckoning), then is invalid.
 - ``own_position=True`` replaces vision by a perfect-ish onboard position sensor (as PX4 SIH's
   simulated GPS): the local position is always valid after boot.
 """
@@ -26,10 +29,12 @@ import numpy as np
 from simulator.attitude_control import q_mul, q_normalise, q_to_euler
 from simulator.px4_params import ParamStore
 
-ATTITUDE_INIT_S = 1.0
+ATTITUDE_INIT_S = 1.0  # default of ``Estimator(attitude_init_s=...)`` (the vehicle passes its boot model's)
 POS_GAIN = 0.3  # vision position correction per sample (complementary filter)
 VEL_GAIN = 3.0  # velocity correction per sample, 1/s
 EV_HPOS, EV_VPOS, EV_VEL, EV_YAW = 1, 2, 4, 8
+VISION_HEIGHT_LOST_S = 0.5  # no vision height this long: the barometer takes over the height
+BARO_POS_GAIN_1_S, BARO_VEL_GAIN_1_S2 = 6.0, 9.0  # its filter: 3 rad/s, critically damped
 
 
 @dataclass
@@ -84,8 +89,10 @@ class Estimator:
 
     def __init__(self, params: ParamStore, own_position: bool = False, seed: int = 0,
                  attitude_noise_rad: float = math.radians(0.1), gyro_noise_rad_s: float = 0.003,
-                 accel_noise_m_s2: float = 0.05, baro_noise_m: float = 0.05) -> None:
+                 accel_noise_m_s2: float = 0.05, baro_noise_m: float = 0.05,
+                 attitude_init_s: float = ATTITUDE_INIT_S) -> None:
         self.params = params
+        self.attitude_init_s = attitude_init_s
         self.own_position = own_position
         self.rng = np.random.default_rng(seed + 7919)
         self.att_noise = attitude_noise_rad
@@ -188,7 +195,7 @@ class Estimator:
         g = self.gyro_noise
         rates = (omega_true[0] + n[3] * g, omega_true[1] + n[4] * g, omega_true[2] + n[5] * g)
         acc = [acc_true[j] + n[6 + j] * self.acc_noise for j in range(3)]
-        attitude_valid = t_s >= ATTITUDE_INIT_S
+        attitude_valid = t_s >= self.attitude_init_s
         if self.own_position:
             # an EKF's position error wanders slowly (first-order Gauss-Markov, 1 cm, 2 s);
             # white noise per step would make every differentiated velocity ~1 m/s noisy
@@ -205,16 +212,24 @@ class Estimator:
             if on_ground:  # zero-velocity update: on the ground the vehicle is not moving
                 self.vel = [0.0, 0.0, 0.0]
             noaid_s = self.params["EKF2_NOAID_TOUT"] * 1e-6
+            baro = float(pos_true[2]) + n[11] * self.baro_noise
+            z_aided_s = self.last_z_fuse_s
             if not self._vision_height_allowed():
                 # barometer height: EKF2_HGT_REF is not vision, or vision height not fused
-                baro = float(pos_true[2]) + n[11] * self.baro_noise
                 if not self._have_z:
                     self.pos[2] = baro
                     self._have_z = True
                 self.pos[2] += 0.05 * (baro - self.pos[2])
-                self.last_z_fuse_s = t_s
+                self.last_z_fuse_s = z_aided_s = t_s
+            elif self._have_z and t_s - self.last_z_fuse_s > VISION_HEIGHT_LOST_S:
+                # vision height stopped: EKF2 keeps fusing the barometer (EKF2_BARO_CTRL = 1, PX4's
+                # default), so the height stays valid while the horizontal position dead-reckons
+                err = baro - self.pos[2]  # second-order complementary filter: height and climb rate
+                self.pos[2] += BARO_POS_GAIN_1_S * err * dt_s
+                self.vel[2] += BARO_VEL_GAIN_1_S2 * err * dt_s
+                z_aided_s = t_s
             xy_valid = attitude_valid and self._have_xy and (t_s - self.last_xy_fuse_s) <= noaid_s
-            z_valid = attitude_valid and self._have_z and (t_s - self.last_z_fuse_s) <= noaid_s
+            z_valid = attitude_valid and self._have_z and (t_s - z_aided_s) <= noaid_s
         if any(not math.isfinite(c) for c in self.pos + self.vel):
             # a diverged estimate is reset and reported invalid, never propagated as NaN
             self.pos, self.vel = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]

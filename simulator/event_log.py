@@ -30,7 +30,7 @@ from simulator.firmware import SEV_INFO, SEV_WARNING
 TEXT_BURST, TEXT_PER_S = 20.0, 10.0
 EVENTS_BURST, EVENTS_PER_S = 200.0, 100.0
 RESULT_SHORT = {0: "ok", 1: "temp_rej", 2: "denied", 3: "unsupp", 4: "failed", 5: "in_prog", 6: "cancel"}
-STATE_EVENTS = frozenset(("mode", "arming", "disarming", "param", "failsafe"))
+STATE_EVENTS = frozenset(("mode", "arming", "disarming", "param", "failsafe", "plant"))
 
 
 @dataclass(frozen=True)

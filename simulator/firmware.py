@@ -16,12 +16,20 @@ PX4 behaviour reproduced (v1.15.4, measured in SITL and read in its source):
   younger than COM_OF_LOSS_T. Armed, OFFBOARD is accepted only with a signal; a signal
   lost in OFFBOARD runs the COM_OBL_RC_ACT action, falling back along PX4's chain when
   that mode's requirements fail.
+- Boot (``simulator.boot``): during the preflight period arming is refused with PX4's
+  "Arming denied: Resolve system health failures first" (the health checks fail while EKF2
+  settles); ``arming_failure`` is the one rule behind arming, the SYS_STATUS PREARM_CHECK bit
+  and HEARTBEAT STANDBY (PX4's ``canArm(nav_state)``).
 - Arming denied (TEMPORARILY_REJECTED + STATUSTEXT) when attitude is not yet valid, the
   vehicle is tilted, the mode's requirements fail, the mode prevents arming (LAND, RTL),
-  or COM_ARM_WO_GPS=0 and there is no GPS. Disarm refused in the air unless forced (21196).
+  or COM_ARM_WO_GPS=0 and there is no GPS. Disarm refused unless landed or forced (21196).
+- Landed / take-off from PX4's land detector (``simulator.land_detector``: thrust, velocity,
+  rotation, three hysteresis stages of LNDMC_TRIG_TIME / 3), with "Takeoff detected" /
+  "Landing detected"; EXTENDED_SYS_STATE's landed state from it and the mode.
 - Auto-disarm COM_DISARM_LAND after landing, COM_DISARM_PRFLT after arming without takeoff.
 - NAV_TAKEOFF -> AUTO.TAKEOFF to max(param7 AMSL, home + MIS_TAKEOFF_ALT), then AUTO.LOITER
-  within NAV_MC_ALT_RAD (0.8 m); NAV_LAND -> AUTO.LAND at MPC_LAND_SPEED, disarm on touchdown.
+  within NAV_MC_ALT_RAD (0.8 m); NAV_LAND -> AUTO.LAND at MPC_LAND_SPEED, disarm after landing.
+The demand of each mode is ``simulator.mode_control``.
 """
 
 from __future__ import annotations
@@ -30,20 +38,39 @@ import math
 from dataclasses import dataclass
 from enum import IntEnum
 
-from sitl_bridge.px4_modes import AutoSubMode, MainMode, encode, name_of
-from simulator.attitude_control import PositionControl, PositionGains, q_from_euler, q_normalise
+from simulator.attitude_control import PositionControl, q_normalise
+from simulator.boot import ARMING_DENIED_HEALTH, BootModel
 from simulator.estimator import Estimate
+from simulator.land_detector import LandDetector, LandInputs, TakeoffHandling
+from simulator.mode_control import (  # noqa: F401
+    ACRO,
+    ALTCTL,
+    LAND,
+    LOITER,
+    MANUAL,
+    MISSION,
+    NAV_MC_ALT_RAD_M,
+    OFFBOARD,
+    POSCTL,
+    RTL,
+    STABILIZED,
+    TAKEOFF,
+    Demand,
+    ModeControlMixin,
+)
 from simulator.px4_params import ParamStore
+from sitl_bridge.px4_modes import encode, name_of
 
 # MAV_RESULT
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 # MAV_SEVERITY
 SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
 
-NAV_MC_ALT_RAD_M = 0.8  # takeoff altitude acceptance radius (PX4 NAV_MC_ALT_RAD default)
 TILT_ARM_LIMIT_RAD = math.radians(45.0)
-LAND_DETECT_S = 0.3  # ground contact this long -> landed (PX4's land detector hysteresis, simplified)
 FORCE_DISARM_MAGIC = 21196
+G_M_S2 = 9.81
+PREFLIGHT_REASON = "preflight checks running"  # arming_failure during the boot's preflight period
+NO_PREFLIGHT = BootModel(0.0)  # a firmware on its own (unit tests): ready at once
 HOME_AMSL_M = 488.0  # PX4 SITL's default home altitude
 
 
@@ -55,18 +82,6 @@ class LandedState(IntEnum):  # MAV_LANDED_STATE
     LANDING = 4
 
 
-# internal nav states: (main, sub) of PX4's custom mode; DESCEND is reported as AUTO.LAND
-POSCTL = (MainMode.POSCTL, 0)
-ALTCTL = (MainMode.ALTCTL, 0)
-MANUAL = (MainMode.MANUAL, 0)
-STABILIZED = (MainMode.STABILIZED, 0)
-ACRO = (MainMode.ACRO, 0)
-OFFBOARD = (MainMode.OFFBOARD, 0)
-TAKEOFF = (MainMode.AUTO, AutoSubMode.TAKEOFF)
-LOITER = (MainMode.AUTO, AutoSubMode.LOITER)
-LAND = (MainMode.AUTO, AutoSubMode.LAND)
-RTL = (MainMode.AUTO, AutoSubMode.RTL)
-MISSION = (MainMode.AUTO, AutoSubMode.MISSION)
 SUPPORTED_MODES = {POSCTL, ALTCTL, MANUAL, STABILIZED, ACRO, OFFBOARD, TAKEOFF, LOITER, LAND, RTL,
                    MISSION}
 # COM_OBL_RC_ACT values -> target (None: terminate/disarm)
@@ -95,17 +110,6 @@ class PositionSetpoint:
 
 
 @dataclass
-class Demand:
-    """What the attitude/rate loops must do this step."""
-
-    kind: str  # "off" (motors stopped), "idle" (armed on ground), "attitude", "rates"
-    q_d: tuple = (1.0, 0.0, 0.0, 0.0)
-    rates_rad_s: tuple = (0.0, 0.0, 0.0)
-    thrust: float = 0.0
-    yaw_rate_ff_rad_s: float = 0.0
-
-
-@dataclass
 class Home:
     pos_ned_m: tuple
     yaw_rad: float
@@ -117,12 +121,13 @@ class FirmwareCounters:
     failsafes: int = 0
 
 
-class Firmware:
+class Firmware(ModeControlMixin):
     """Commander + navigator + position control of the simulated PX4."""
 
-    def __init__(self, params: ParamStore, has_gps: bool = False) -> None:
+    def __init__(self, params: ParamStore, has_gps: bool = False, boot: BootModel | None = None) -> None:
         self.params = params
         self.has_gps = has_gps
+        self.boot = boot if boot is not None else NO_PREFLIGHT
         self.armed = False
         self.nav = POSCTL
         self.descend = False  # DESCEND failsafe (reported as AUTO.LAND)
@@ -130,13 +135,16 @@ class Firmware:
         self.mode_changed = False
         self.home: Home | None = None
         self.counters = FirmwareCounters()
+        self.failsafe_active = False  # a failsafe chose the mode (HEARTBEAT CRITICAL) until the user picks one
         self.landed = True
         self.took_off = False
         self.landed_state = LandedState.ON_GROUND
         self._armed_at_s = 0.0
-        self._landed_since_s = 0.0  # first ground contact of the current contact
         self._landed_at_s = 0.0  # when the land detector declared "landed"
-        self._airborne_since_s: float | None = None
+        self.land_detector = LandDetector()
+        self.takeoff_ctl = TakeoffHandling()
+        self._thrust_sp = 0.0  # collective thrust setpoint of the last step (the land detector's input)
+        self._descend_sp_m_s = 0.0  # velocity setpoint down of the last step (0: none)
         self._att_sp: AttitudeSetpoint | None = None
         self._pos_sp: PositionSetpoint | None = None
         self._last_sp_s = -math.inf
@@ -165,7 +173,8 @@ class Firmware:
         return name_of(self.custom_mode)
 
     def say(self, severity: int, text: str) -> None:
-        self.outbox.append((severity, text[:50]))
+        """A STATUSTEXT (the vehicle chunks texts over 50 characters, as PX4)."""
+        self.outbox.append((severity, text))
 
     def _set_nav(self, nav: tuple, est: Estimate, reason: str = "") -> None:
         if nav != self.nav or self.descend:
@@ -257,26 +266,15 @@ class Firmware:
             if not self.armed:
                 return ACCEPTED
             if not (self.landed or forced):
-                self.say(SEV_CRITICAL, "Disarming denied: not landed")
+                self.say(SEV_CRITICAL, "Disarming denied: not landed\t")
                 return TEMPORARILY_REJECTED
             self._disarm("command")
             return ACCEPTED
         if self.armed:
             return ACCEPTED
-        reason = ""
-        roll, pitch, _ = est.euler_rad
-        if not est.attitude_valid:
-            reason = "attitude estimate not valid"
-        elif math.cos(roll) * math.cos(pitch) < math.cos(TILT_ARM_LIMIT_RAD):
-            reason = "vehicle tilted"
-        elif self.descend or self.nav in (LAND, RTL):
-            reason = f"not possible in {self.mode_name}"
-        elif not self.has_gps and int(self.params["COM_ARM_WO_GPS"]) == 0:
-            reason = "no GPS (COM_ARM_WO_GPS=0)"
-        else:
-            reason = self.requirement_failure(self.nav, now_s, est, for_entry=True)
+        reason = self.arming_failure(now_s, est)
         if reason and not forced:
-            self.say(SEV_CRITICAL, f"Arming denied: {reason}")
+            self.say(SEV_CRITICAL, ARMING_DENIED_HEALTH if reason == PREFLIGHT_REASON else f"Arming denied: {reason}")
             return TEMPORARILY_REJECTED
         self.armed = True
         self.mode_changed = True
@@ -285,14 +283,31 @@ class Firmware:
         self._enter_mode(est)
         if est.position_valid:
             self.home = Home(tuple(est.pos_ned_m), est.euler_rad[2])
-        self.say(SEV_INFO, "Armed by external command")
+        self.say(SEV_INFO, "Armed by external command\t")
         return ACCEPTED
+
+    def arming_failure(self, now_s: float, est: Estimate) -> str:
+        """Why the vehicle cannot arm in its current mode now ('' if it can): PX4's
+        ``canArm(nav_state)``, behind arming, the SYS_STATUS PREARM_CHECK bit and STANDBY."""
+        roll, pitch, _ = est.euler_rad
+        if not self.boot.preflight_done(now_s):
+            return PREFLIGHT_REASON
+        if not est.attitude_valid:
+            return "attitude estimate not valid"
+        if math.cos(roll) * math.cos(pitch) < math.cos(TILT_ARM_LIMIT_RAD):
+            return "vehicle tilted"
+        if self.descend or self.nav in (LAND, RTL):
+            return f"not possible in {self.mode_name}"
+        if not self.has_gps and int(self.params["COM_ARM_WO_GPS"]) == 0:
+            return "no GPS (COM_ARM_WO_GPS=0)"
+        return self.requirement_failure(self.nav, now_s, est, for_entry=True)
 
     def _disarm(self, why: str) -> None:
         self.armed = False
         self.mode_changed = True
         self.took_off = False
-        self.say(SEV_INFO, f"Disarmed by {why}")
+        self.failsafe_active = False
+        self.say(SEV_INFO, f"Disarmed by {why}\t")
 
     def set_mode(self, now_s: float, est: Estimate, nav: tuple) -> int:
         """DO_SET_MODE with PX4 custom (main, sub)."""
@@ -306,6 +321,7 @@ class Firmware:
                 self.say(SEV_CRITICAL, f"Switching to {name_of(encode(*nav))} is currently not possible")
                 return TEMPORARILY_REJECTED
         self._set_nav(nav, est)
+        self.failsafe_active = False
         return ACCEPTED
 
     def takeoff(self, now_s: float, est: Estimate, alt_amsl_m: float) -> int:
@@ -318,6 +334,7 @@ class Firmware:
             self.say(SEV_CRITICAL, "Takeoff denied: no valid position estimate")
             return TEMPORARILY_REJECTED
         self._set_nav(TAKEOFF, est)
+        self.failsafe_active = False
         base_d = self.home.pos_ned_m[2] if self.home else est.pos_ned_m[2]
         self._takeoff_target_d = base_d - rel
         self._hold = (tuple(est.pos_ned_m), est.euler_rad[2])
@@ -328,43 +345,29 @@ class Firmware:
             self.say(SEV_CRITICAL, "Land denied: no valid altitude estimate")
             return TEMPORARILY_REJECTED
         self._set_nav(LAND, est)
+        self.failsafe_active = False
         return ACCEPTED
 
     # ------------------------------------------------------------------ periodic update
-    def _refresh_gains(self) -> None:
-        p = self.params
-        if p.version == self._gains_version:
-            return
-        self._gains_version = p.version
-        self.pos_ctrl.g = PositionGains(
-            xy_p=p["MPC_XY_P"], z_p=p["MPC_Z_P"], xy_vel_p=p["MPC_XY_VEL_P_ACC"],
-            xy_vel_i=p["MPC_XY_VEL_I_ACC"], xy_vel_d=p["MPC_XY_VEL_D_ACC"], z_vel_p=p["MPC_Z_VEL_P_ACC"],
-            z_vel_i=p["MPC_Z_VEL_I_ACC"], z_vel_d=p["MPC_Z_VEL_D_ACC"], xy_vel_max=p["MPC_XY_VEL_MAX"],
-            z_vel_max_up=p["MPC_Z_VEL_MAX_UP"], z_vel_max_dn=p["MPC_Z_VEL_MAX_DN"],
-            tilt_max_rad=math.radians(p["MPC_TILTMAX_AIR"]), thr_hover=p["MPC_THR_HOVER"],
-            thr_min=p["MPC_THR_MIN"], thr_max=p["MPC_THR_MAX"])
-
     def _land_detector(self, now_s: float, est: Estimate) -> None:
-        if est.on_ground:
-            if not self.landed and now_s - self._landed_since_s >= LAND_DETECT_S:
-                self.landed = True
-                self._landed_at_s = now_s
-            if self._airborne_since_s is not None:
-                self._landed_since_s = now_s
-            self._airborne_since_s = None
-        else:
-            if self._airborne_since_s is None:
-                self._airborne_since_s = now_s
-            if now_s - self._airborne_since_s >= 0.1:
-                if self.landed and self.armed:
-                    self.took_off = True
-                self.landed = False
-            self._landed_since_s = now_s
-        if not self.armed or self.landed:
+        """PX4's land detector on the last step's thrust setpoint; the commander's texts."""
+        was_landed = self.landed
+        a = est.acc_ned_m_s2
+        self.landed = self.land_detector.update(now_s, LandInputs(
+            self.armed, self._thrust_sp, self.climb_rate_control(), self._descend_sp_m_s, est.vel_ned_m_s,
+            est.z_valid, est.xy_valid, est.rates_frd_rad_s,
+            math.sqrt(a[0] * a[0] + a[1] * a[1] + (a[2] - G_M_S2) ** 2)), self.params)
+        if self.armed and was_landed and not self.landed:
+            self.took_off = True
+            self.say(SEV_INFO, "Takeoff detected\t")
+        elif self.armed and self.landed and not was_landed:
+            self._landed_at_s = now_s
+            self.say(SEV_INFO, "Landing detected\t")
+        if self.landed:
             self.landed_state = LandedState.ON_GROUND
-        elif self.nav == TAKEOFF:
+        elif self.nav == TAKEOFF and not self.descend:
             self.landed_state = LandedState.TAKEOFF
-        elif self.nav == LAND or self.descend:
+        elif self.nav == LAND or self.descend or (self.nav == RTL and self._rtl_phase == "land"):
             self.landed_state = LandedState.LANDING
         else:
             self.landed_state = LandedState.IN_AIR
@@ -375,6 +378,7 @@ class Firmware:
         if self.nav == OFFBOARD:
             if not self.offboard_signal(now_s, est, for_entry=False):
                 self.counters.failsafes += 1
+                self.failsafe_active = True
                 act = int(self.params["COM_OBL_RC_ACT"])
                 self.say(SEV_WARNING, "Failsafe activated: offboard signal lost")
                 if act == 6:
@@ -388,6 +392,7 @@ class Firmware:
             return
         if self.requirement_failure(self.nav, now_s, est, for_entry=False):
             self.counters.failsafes += 1
+            self.failsafe_active = True
             self.say(SEV_WARNING, f"Failsafe activated: {self.requirement_failure(self.nav, now_s, est, False)}")
             self._apply_fallback(self.nav, now_s, est)
 
@@ -408,8 +413,15 @@ class Firmware:
         if self.home is None and est.position_valid and est.on_ground:
             self.home = Home(tuple(est.pos_ned_m), est.euler_rad[2])
         self._land_detector(now_s, est)
+        self._descend_sp_m_s = 0.0
+        d = self._update_armed(now_s, est, dt_s)
+        self._thrust_sp = d.thrust if d.kind in ("attitude", "rates") else 0.0
+        return d
+
+    def _update_armed(self, now_s: float, est: Estimate, dt_s: float) -> Demand:
         if not self.armed:
             self.pos_ctrl.reset()
+            self.takeoff_ctl.update(now_s, dt_s, False, self.landed, False, False, self.params)
             return Demand("off")
         self._failsafes(now_s, est)
         if not self.armed:
@@ -423,96 +435,6 @@ class Firmware:
         if self.landed and not self.took_off and t_pre > 0 and now_s - self._armed_at_s >= t_pre:
             self._disarm("auto preflight disarming")
             return Demand("off")
+        self.takeoff_ctl.update(now_s, dt_s, True, self.landed, self._want_takeoff(est),
+                                self.climb_rate_control(), self.params)
         return self._control(now_s, est, dt_s)
-
-    # ------------------------------------------------------------------ control per mode
-    def _idle(self) -> Demand:
-        self.pos_ctrl.reset()
-        return Demand("idle", thrust=0.0)
-
-    def _control(self, now_s: float, est: Estimate, dt_s: float) -> Demand:
-        hover = self.params["MPC_THR_HOVER"]
-        yaw = est.euler_rad[2]
-        if self._hold is None:
-            self._hold = (tuple(est.pos_ned_m), yaw)
-        hold_pos, hold_yaw = self._hold
-        if self.descend:
-            if self.landed:
-                return self._idle()
-            if est.z_valid:
-                q, t = self.pos_ctrl.update(est.pos_ned_m, est.vel_ned_m_s, hold_yaw, dt_s,
-                                            vel_sp=(0.0, 0.0, self.params["MPC_LAND_SPEED"]))
-                return Demand("attitude", q_from_euler(0.0, 0.0, hold_yaw), thrust=t)
-            return Demand("attitude", q_from_euler(0.0, 0.0, hold_yaw), thrust=0.85 * hover)
-        nav = self.nav
-        if nav == OFFBOARD:
-            return self._offboard(est, dt_s, hold_yaw)
-        if nav in (STABILIZED, MANUAL):
-            if self.landed:
-                return self._idle()
-            return Demand("attitude", q_from_euler(0.0, 0.0, hold_yaw), thrust=hover)
-        if nav == ACRO:
-            if self.landed:
-                return self._idle()
-            return Demand("rates", rates_rad_s=(0.0, 0.0, 0.0), thrust=hover)
-        if nav == ALTCTL:
-            if self.landed:
-                return self._idle()
-            q, t = self.pos_ctrl.update(est.pos_ned_m, est.vel_ned_m_s, hold_yaw, dt_s,
-                                        pos_sp=(None, None, hold_pos[2]))
-            return Demand("attitude", q_from_euler(0.0, 0.0, hold_yaw), thrust=t)
-        if nav in (POSCTL, LOITER):
-            if self.landed:  # centred sticks / hold on the ground: stay landed
-                return self._idle()
-            q, t = self.pos_ctrl.update(est.pos_ned_m, est.vel_ned_m_s, hold_yaw, dt_s, pos_sp=hold_pos)
-            return Demand("attitude", q, thrust=t)
-        if nav == TAKEOFF:
-            if self._takeoff_target_d is None:
-                base = self.home.pos_ned_m[2] if self.home else est.pos_ned_m[2]
-                self._takeoff_target_d = base - self.params["MIS_TAKEOFF_ALT"]
-            target = (hold_pos[0], hold_pos[1], self._takeoff_target_d)
-            if abs(est.pos_ned_m[2] - self._takeoff_target_d) < NAV_MC_ALT_RAD_M and not self.landed:
-                self._set_nav(LOITER, est)
-                self._hold = (target, hold_yaw)
-                self.say(SEV_INFO, "Takeoff detected")
-            if est.pos_ned_m[2] < self._takeoff_target_d + 1.0:  # last metre: position control
-                q, t = self.pos_ctrl.update(est.pos_ned_m, est.vel_ned_m_s, hold_yaw, dt_s, pos_sp=target)
-            else:
-                q, t = self.pos_ctrl.update(est.pos_ned_m, est.vel_ned_m_s, hold_yaw, dt_s,
-                                            pos_sp=(hold_pos[0], hold_pos[1], None),
-                                            vel_sp=(None, None, -self.params["MPC_TKO_SPEED"]))
-            return Demand("attitude", q, thrust=t)
-        if nav == LAND or (nav == RTL and self._rtl_phase == "land"):
-            if self.landed:
-                return self._idle()
-            q, t = self.pos_ctrl.update(est.pos_ned_m, est.vel_ned_m_s, hold_yaw, dt_s,
-                                        pos_sp=(hold_pos[0], hold_pos[1], None),
-                                        vel_sp=(None, None, self.params["MPC_LAND_SPEED"]))
-            return Demand("attitude", q, thrust=t)
-        if nav == RTL:
-            if self.landed:
-                return self._idle()
-            home = self.home.pos_ned_m
-            target = (home[0], home[1], hold_pos[2])
-            if math.hypot(est.pos_ned_m[0] - home[0], est.pos_ned_m[1] - home[1]) < 0.3:
-                self._rtl_phase = "land"
-                self._hold = (target, hold_yaw)
-            q, t = self.pos_ctrl.update(est.pos_ned_m, est.vel_ned_m_s, hold_yaw, dt_s, pos_sp=target)
-            return Demand("attitude", q, thrust=t)
-        return self._idle()
-
-    def _offboard(self, est: Estimate, dt_s: float, hold_yaw: float) -> Demand:
-        sp = self._att_sp
-        if sp is not None:
-            if sp.q is not None:
-                return Demand("attitude", sp.q, thrust=sp.thrust, yaw_rate_ff_rad_s=sp.rates_rad_s[2])
-            return Demand("rates", rates_rad_s=sp.rates_rad_s, thrust=sp.thrust)
-        psp = self._pos_sp
-        if psp is None:
-            return self._idle()
-        yaw = psp.yaw_rad if psp.yaw_rad is not None else hold_yaw
-        q, t = self.pos_ctrl.update(est.pos_ned_m, est.vel_ned_m_s, yaw, dt_s, pos_sp=psp.pos,
-                                    vel_sp=psp.vel)
-        if self.landed and t <= self.params["MPC_THR_MIN"] + 1e-6:
-            return self._idle()
-        return Demand("attitude", q, thrust=t, yaw_rate_ff_rad_s=psp.yaw_rate_rad_s or 0.0)

@@ -8,7 +8,8 @@ with start_simulator(SimConfig(speed=10.0, offboard_port=free_udp_port(), ...)) 
 ```
 The vehicle runs in its own process (``python -m simulator ...``) so that it has a core of
 its own; ``start_simulator`` returns once the process reports that its sockets are bound
-and its loop runs. ``stop()`` sends SIGINT, waits, then kills on timeout.
+and its loop runs: the vehicle then boots as PX4 does (``SimConfig.preflight_s``,
+``simulator.boot``), so a client waits for it to be ready to arm. ``stop()`` sends SIGINT, waits, then kills on timeout.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
+
+from simulator.boot import BUILTIN_PREFLIGHT_S, BootModel
 
 READY_TAG = "FQLSNI_SIM_READY"
 STATS_TAG = "FQLSNI_SIM_STATS"
@@ -91,6 +94,9 @@ class SimConfig:
     allow_sysids: tuple[int, ...] = ()  # who may send to the vehicle (empty: anyone, as PX4)
     signing_key: str | None = None  # signing key file (PX4's SD-card key); None: key in memory only
     truth_log: str | None = None  # CSV of the plant's true state (+ '.events.jsonl'); None: none
+    # boot (simulator.boot): arming refused and no attitude telemetry until then, simulated s;
+    # short here (the built-in simulator of `fqlsni fly`); `fqlsni sim` defaults to PX4 SIH's 36.5 s
+    preflight_s: float = BUILTIN_PREFLIGHT_S
 
     def validate(self) -> "SimConfig":
         if not (math.isfinite(self.speed) and 0.0 < self.speed <= 1000.0):
@@ -111,6 +117,7 @@ class SimConfig:
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
         self.faults.validate()
+        BootModel(self.preflight_s)  # ValueError naming preflight_s
         for sid in self.allow_sysids:
             if not (isinstance(sid, int) and 1 <= sid <= 255):
                 raise ValueError(f"allow_sysids: a MAVLink system id is 1..255, got {sid!r}")
@@ -137,7 +144,8 @@ class SimConfig:
                 "--pose-noise-m", repr(self.pose_position_std_m),
                 "--pose-noise-deg", repr(self.pose_attitude_std_deg),
                 "--fault-pose-rate-hz", repr(f.pose_rate_hz), "--fault-pose-dropout", repr(f.pose_dropout),
-                "--fault-link-delay-ms", repr(f.link_delay_ms), "--fault-link-loss", repr(f.link_loss)]
+                "--fault-link-delay-ms", repr(f.link_delay_ms), "--fault-link-loss", repr(f.link_loss),
+                "--preflight-s", repr(self.preflight_s)]
         if f.pose_latency_ms is not None:
             argv += ["--fault-pose-latency-ms", repr(f.pose_latency_ms)]
         if f.no_heartbeat:

@@ -6,11 +6,19 @@ finite, not an integer) gets a STATUSTEXT and PARAM_VALUE echoes the value still
 A change is logged with its sender (``simulator.event_log``) and its PARAM_VALUE goes out
 on every link (as PX4's per-link ``send_untransmitted``), so a client on another link sees a
 parameter change under it; an unchanged value is echoed to the requester only.
+
+``_HASH_CHECK`` as PX4's ``MavlinkParametersManager`` (mavlink_parameters.cpp, v1.15.4): the
+first answer to PARAM_REQUEST_LIST, and the answer to PARAM_REQUEST_READ of that name, is
+PARAM_VALUE "_HASH_CHECK", type MAV_PARAM_TYPE_UINT32, param_index -1 (65535 on the wire),
+param_count the real count (it is not one of them), value the CRC-32 of every name and value
+(``simulator.px4_params.param_hash``) so a ground station can use its cached list. PARAM_SET
+of "_HASH_CHECK" (a GCS saying its cache matches) is taken silently.
 """
 
 from __future__ import annotations
 
 import os
+import struct
 from typing import TYPE_CHECKING
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -19,7 +27,10 @@ from pymavlink.dialects.v20 import common as M  # noqa: E402
 from simulator.event_log import sender_of  # noqa: E402
 from simulator.firmware import SEV_INFO, SEV_WARNING  # noqa: E402
 from simulator.mavlink_link import Address, Link, for_vehicle  # noqa: E402
-from simulator.px4_params import ParamError, decode_value, encode_value  # noqa: E402
+from simulator.px4_params import ParamError, decode_value, encode_value, param_hash  # noqa: E402
+
+HASH_PARAM = "_HASH_CHECK"
+HASH_INDEX = -1  # int16 on the wire: 65535 as pymavlink decodes it
 
 if TYPE_CHECKING:
     from simulator.vehicle import SimVehicle
@@ -44,6 +55,7 @@ class ParamService:
     def handle_param_request_list(self, m, addr: Address, link: Link) -> None:
         if not self._for_us(m):
             return
+        self.send_hash(link)
         for i in range(len(self.v.params)):
             self.send_param(link, i)
 
@@ -56,7 +68,9 @@ class ParamService:
                 self.send_param(link, m.param_index)
             return
         name = param_name(m.param_id)
-        if name in params.index_of:
+        if name == HASH_PARAM:
+            self.send_hash(link)
+        elif name in params.index_of:
             self.send_param(link, params.index_of[name])
 
     def handle_param_set(self, m, addr: Address, link: Link) -> None:
@@ -65,6 +79,8 @@ class ParamService:
         v = self.v
         params = v.params
         name = param_name(m.param_id)
+        if name == HASH_PARAM:
+            return  # "whatever the value is, we're being told to stop sending" (PX4)
         spec = params.by_name.get(name)
         if spec is None:
             v.statustext(SEV_WARNING, f"param set: unknown {name[:30]}")
@@ -94,3 +110,10 @@ class ParamService:
         wire = encode_value(spec, params[spec.name])
         self.v.linkset.send(link, M.MAVLink_param_value_message(spec.name.encode(), wire, spec.kind,
                                                                 len(params), index))
+
+    def send_hash(self, link: Link) -> None:
+        """PARAM_VALUE _HASH_CHECK (outside param_count, index -1)."""
+        params = self.v.params
+        wire = struct.unpack("<f", struct.pack("<I", param_hash(params)))[0]
+        self.v.linkset.send(link, M.MAVLink_param_value_message(HASH_PARAM.encode(), wire, M.MAV_PARAM_TYPE_UINT32,
+                                                                len(params), HASH_INDEX & 0xFFFF))

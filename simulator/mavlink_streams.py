@@ -1,9 +1,15 @@
 """The telemetry streams: one builder per message, the default rates per link, the scheduler.
 
 As PX4's ``mavlink/streams/*``: a builder turns the vehicle's current state into one
-message (or None when it has nothing to say, e.g. LOCAL_POSITION_NED without a valid
-position); ``TelemetryStreams.send_due`` sends, on every control step, each stream of each
-link whose interval has elapsed (simulated time). Every time stamp is simulated time since
+message (or None when the uORB topic behind it is not published, e.g. ATTITUDE before the
+attitude estimate is valid); ``TelemetryStreams.send_due`` sends, on every control step,
+each stream of each link whose interval has elapsed (simulated time). Send conditions of
+PX4 v1.15.4 (docs/simulator.md, "Boot"): ATTITUDE / ATTITUDE_QUATERNION only with a valid
+attitude (EKF2 publishes ``vehicle_attitude`` then), GLOBAL_POSITION_INT only with a valid
+position; LOCAL_POSITION_NED and ODOMETRY always (EKF2 publishes its local position on every
+update, valid or not: MAVLink carries no validity, SYS_STATUS and the pre-arm bit do);
+HEARTBEAT ``system_status`` UNINIT until the arming checks pass, then STANDBY (ACTIVE /
+CRITICAL armed); SYS_STATUS PREARM_CHECK in the health field only. Every time stamp is simulated time since
 boot; frames NED / FRD as MAVLink defines them. A builder that fails on a diverged state is
 skipped and counted (``tx_guard``), never fatal.
 """
@@ -123,10 +129,14 @@ class TelemetryStreams:
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if fw.armed:
             base |= M.MAV_MODE_FLAG_SAFETY_ARMED
-        status = M.MAV_STATE_ACTIVE if fw.armed else (
-            M.MAV_STATE_STANDBY if v.estimator.est.attitude_valid else M.MAV_STATE_BOOT)
-        if fw.armed and fw.descend:
-            status = M.MAV_STATE_CRITICAL
+        # HEARTBEAT.hpp: armed -> ACTIVE (CRITICAL in a failsafe); disarmed -> STANDBY once the
+        # pre-flight checks pass for the current mode, else UNINIT
+        if fw.armed:
+            status = M.MAV_STATE_CRITICAL if fw.failsafe_active else M.MAV_STATE_ACTIVE
+        elif fw.arming_failure(v.clock.now_s, v.estimator.est):
+            status = M.MAV_STATE_UNINIT
+        else:
+            status = M.MAV_STATE_STANDBY
         return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base,
                                            fw.custom_mode, status, 3)
 
@@ -134,7 +144,7 @@ class TelemetryStreams:
         v = self.v
         est = v.estimator.est
         own = v.cfg.own_position
-        present = SENSORS_BASE | M.MAV_SYS_STATUS_PREARM_CHECK
+        present = SENSORS_BASE
         ev = int(v.params["EKF2_EV_CTRL"]) & (EV_HPOS | EV_VPOS)
         if ev and not own:
             present |= M.MAV_SYS_STATUS_SENSOR_VISION_POSITION
@@ -146,9 +156,9 @@ class TelemetryStreams:
             health |= M.MAV_SYS_STATUS_SENSOR_VISION_POSITION
         if own and est.position_valid:
             health |= M.MAV_SYS_STATUS_SENSOR_GPS
-        fw = v.firmware
-        if not fw.armed and not fw.requirement_failure(fw.nav, v.clock.now_s, est, for_entry=True) \
-                and not fw.descend:
+        # SYS_STATUS.hpp: the pre-arm bit in the health field only, set while the current mode
+        # can arm (health_report.can_arm_mode_flags), armed or not
+        if not v.firmware.arming_failure(v.clock.now_s, est):
             health |= M.MAV_SYS_STATUS_PREARM_CHECK
         rx = v.rx
         drop = 0
@@ -164,6 +174,8 @@ class TelemetryStreams:
     def _attitude(self):
         v = self.v
         est = v.estimator.est
+        if not est.attitude_valid:
+            return None
         r, p, y = q_to_euler(est.q)
         w = est.rates_frd_rad_s
         return M.MAVLink_attitude_message(v.clock.now_ms, r, p, y, w[0], w[1], w[2])
@@ -171,6 +183,8 @@ class TelemetryStreams:
     def _attitude_quaternion(self):
         v = self.v
         est = v.estimator.est
+        if not est.attitude_valid:
+            return None
         q, w = est.q, est.rates_frd_rad_s
         return M.MAVLink_attitude_quaternion_message(v.clock.now_ms, q[0], q[1], q[2], q[3],
                                                      w[0], w[1], w[2], [0.0, 0.0, 0.0, 0.0])
@@ -178,8 +192,6 @@ class TelemetryStreams:
     def _local_position_ned(self):
         v = self.v
         est = v.estimator.est
-        if not est.position_valid:
-            return None
         p, vel = est.pos_ned_m, est.vel_ned_m_s
         return M.MAVLink_local_position_ned_message(v.clock.now_ms, p[0], p[1], p[2], vel[0], vel[1], vel[2])
 
@@ -208,15 +220,12 @@ class TelemetryStreams:
     def _odometry(self):
         v = self.v
         est = v.estimator.est
-        if not est.position_valid:
-            return None
         p, vel, q, w = est.pos_ned_m, est.vel_ned_m_s, est.q, est.rates_frd_rad_s
-        # velocity in the child frame (body FRD), as MAVLink ODOMETRY specifies
-        vb = q_rotate(q_conj(q), vel)
+        # as PX4's ODOMETRY.hpp from EKF2: velocity in NED (child frame LOCAL_NED), quality 0
         nan21 = [math.nan] + [0.0] * 20
-        return M.MAVLink_odometry_message(v.clock.now_usec, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD,
-                                          p[0], p[1], p[2], list(q), vb[0], vb[1], vb[2], w[0], w[1], w[2],
-                                          nan21, nan21, 0, M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
+        return M.MAVLink_odometry_message(v.clock.now_usec, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_NED,
+                                          p[0], p[1], p[2], list(q), vel[0], vel[1], vel[2], w[0], w[1], w[2],
+                                          nan21, nan21, 0, M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 0)
 
     def _home_position(self):
         v = self.v

@@ -19,8 +19,9 @@ from simulator import _dynamics as dyn
 from simulator.params import PAPER_VEHICLE, VehicleParams
 
 
-def param_vector(params: VehicleParams) -> np.ndarray:
-    """The flat parameter array the numba kernels read (indices ``_dynamics.P_*``)."""
+def param_vector(params: VehicleParams, rotor_efficiency=(1.0, 1.0, 1.0, 1.0)) -> np.ndarray:
+    """The flat parameter array the numba kernels read (indices ``_dynamics.P_*``);
+    ``rotor_efficiency`` scales each rotor's kf and km (1 = healthy, see simulator.events)."""
     p = np.zeros(dyn.N_PARAM)
     p[dyn.P_M] = params.mass_kg
     p[dyn.P_IXX], p[dyn.P_IYY], p[dyn.P_IZZ] = params.inertia_diag_kg_m2
@@ -35,6 +36,7 @@ def param_vector(params: VehicleParams) -> np.ndarray:
     p[dyn.P_WMIN] = params.rotor_speed_min_rad_s
     p[dyn.P_WMAX] = params.rotor_speed_max_rad_s
     p[dyn.P_TAU] = params.motor_tau_s
+    p[dyn.P_E1:dyn.P_E4 + 1] = rotor_efficiency
     return p
 
 
@@ -145,7 +147,8 @@ class Quadrotor:
         self.physics_rate_hz = float(physics_rate_hz)
         self._lag_requested = bool(motor_lag)
         self.motor_lag = self._lag_requested and params.motor_tau_s > 0.0
-        self._p = param_vector(params)
+        self._efficiency = np.ones(4)
+        self._p = param_vector(params, self._efficiency)
         self._x = np.zeros(dyn.N_STATE)
         self._acc = np.zeros(3)
         self._cmd = np.zeros(4)
@@ -185,7 +188,22 @@ class Quadrotor:
         """Change the true plant's parameters mid-run (time-varying uncertainty); state kept."""
         self.params = params.validate()
         self.motor_lag = self._lag_requested and params.motor_tau_s > 0.0
-        self._p[:] = param_vector(params)
+        self._p[:] = param_vector(params, self._efficiency)
+
+    def set_rotor_efficiency(self, rotor: int, factor: float) -> None:
+        """Scale rotor ``rotor`` (1..4, ``simulator.mixer`` layout)'s thrust and drag-torque
+        coefficients by ``factor`` (0.75: a rotor that lost 25 %); the state is kept."""
+        if not (isinstance(rotor, int) and 1 <= rotor <= 4):
+            raise ValueError(f"rotor must be 1..4, got {rotor!r}")
+        if not (math.isfinite(factor) and 0.0 <= factor <= 1.5):
+            raise ValueError(f"rotor efficiency must be in [0, 1.5], got {factor!r}")
+        self._efficiency[rotor - 1] = factor
+        self._p[dyn.P_E1 + rotor - 1] = factor
+
+    @property
+    def rotor_efficiency(self) -> tuple[float, float, float, float]:
+        """Each rotor's factor on kf and km (1 = healthy)."""
+        return tuple(float(e) for e in self._efficiency)
 
     def step(self, rotor_speed_cmd_rad_s, dt_s: float = 0.01, wind_ned_m_s=(0.0, 0.0, 0.0)) -> None:
         """Integrate ``dt_s`` seconds with the rotor command and wind (NED m/s) held."""

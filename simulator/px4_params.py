@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import struct
+import zlib
 from dataclasses import dataclass
 
 MAV_PARAM_TYPE_INT32 = 6
@@ -52,15 +53,23 @@ def build_specs(hover_thrust_norm: float = 0.5) -> tuple[ParamSpec, ...]:
         _i("COM_ARM_WO_GPS", 1, 0, 2, "allow arming without GPS (vision only lab)"),
         _f("COM_OBC_LOSS_T", 5.0, 0.0, 60.0, "onboard computer link loss timeout, s (read back only)"),
         _i("NAV_DLL_ACT", 0, 0, 6, "GCS link loss action (0 disabled)"),
+        _f("COM_SPOOLUP_TIME", 1.0, 0.0, 30.0, "after arming, position modes keep idle thrust this long, s"),
+        # land detector (MulticopterLandDetector)
+        _f("LNDMC_TRIG_TIME", 1.0, 0.1, 10.0, "land detector trigger time (three stages of a third each), s"),
+        _f("LNDMC_Z_VEL_MAX", 0.25, 0.0, 10.0, "vertical speed below which the vehicle may be landed, m/s"),
+        _f("LNDMC_XY_VEL_MAX", 1.5, 0.0, 10.0, "horizontal speed below which the vehicle may be landed, m/s"),
+        _f("LNDMC_ROT_MAX", 20.0, 0.1, 360.0, "roll/pitch rate below which the vehicle may be landed, deg/s"),
         # mission / takeoff / land
         _f("MIS_TAKEOFF_ALT", 2.5, 0.0, 100.0, "takeoff altitude above home, m"),
         _f("MPC_TKO_SPEED", 1.5, 0.5, 5.0, "takeoff climb speed, m/s"),
         _f("MPC_LAND_SPEED", 0.7, 0.2, 2.0, "landing descent speed, m/s"),
         _f("MPC_LAND_ALT1", 10.0, 0.0, 122.0, "altitude below which landing slows, m"),
+        _f("MPC_TKO_RAMP_T", 3.0, 0.0, 10.0, "takeoff thrust ramp time in position modes, s"),
         # multicopter position control
         _f("MPC_THR_HOVER", hover_thrust_norm, 0.1, 0.8, "normalised hover thrust"),
         _f("MPC_THR_MIN", 0.12, 0.05, 0.5, "minimum collective thrust in position modes"),
         _f("MPC_THR_MAX", 1.0, 0.0, 1.0, "maximum collective thrust in position modes"),
+        _f("MPC_MANTHR_MIN", 0.08, 0.0, 1.0, "minimum thrust in manual-thrust modes (land detector threshold)"),
         _f("MPC_XY_P", 0.95, 0.0, 2.0, "horizontal position gain, 1/s"),
         _f("MPC_Z_P", 1.0, 0.0, 1.5, "vertical position gain, 1/s"),
         _f("MPC_XY_VEL_P_ACC", 1.8, 1.2, 5.0, "horizontal velocity P, m/s^2 per m/s"),
@@ -109,6 +118,18 @@ def build_specs(hover_thrust_norm: float = 0.5) -> tuple[ParamSpec, ...]:
         _i("MAV_TYPE", 2, 0, 22, "MAV_TYPE reported in HEARTBEAT (2 quadrotor; read back only)"),
         _i("SYS_HITL", 0, -1, 2, "hardware in the loop (MAVSDK reads it; read back only)"),
     )
+
+
+def param_hash(store: ParamStore) -> int:
+    """PX4's ``param_hash_check``: CRC-32 (NuttX ``crc32part``: no pre/post inversion) over
+    every parameter's name and its 4 value bytes (int32 or float32), in table order."""
+    crc = 0
+    for spec in store.specs:
+        value = store[spec.name]
+        raw = struct.pack("<i", int(value)) if spec.kind == MAV_PARAM_TYPE_INT32 else struct.pack("<f", value)
+        for chunk in (spec.name.encode(), raw):
+            crc = zlib.crc32(chunk, crc ^ 0xFFFFFFFF) ^ 0xFFFFFFFF  # crc32part == ~zlib.crc32(~crc)
+    return crc
 
 
 def encode_value(spec: ParamSpec, value: float) -> float:

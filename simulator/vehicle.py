@@ -44,11 +44,12 @@ from dataclasses import dataclass, field
 
 os.environ.setdefault("MAVLINK20", "1")
 import numpy as np  # noqa: E402
-from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 from simulator.attitude_control import AttitudeControl, RateControl, TorqueScaling  # noqa: E402
+from simulator.boot import BUILTIN_PREFLIGHT_S, BootModel  # noqa: E402
 from simulator.clock import SimClock  # noqa: E402
 from simulator.estimator import Estimator  # noqa: E402
+from simulator.events import EventSchedule  # noqa: E402
 from simulator.event_log import EventLog, Sender, sender_of  # noqa: E402
 from simulator.firmware import Firmware  # noqa: E402
 from simulator.mavlink_commands import CommandHandler  # noqa: E402
@@ -61,6 +62,7 @@ from simulator.mixer import Mixer  # noqa: E402
 from simulator.params import VehicleParams  # noqa: E402
 from simulator.plant import Quadrotor  # noqa: E402
 from simulator.pose_stream import PoseStream, PoseStreamConfig  # noqa: E402
+from simulator.statustext import StatusTextService  # noqa: E402
 from simulator.px4_params import ParamStore, build_specs  # noqa: E402
 from simulator.step_wind import StepWind  # noqa: E402
 from simulator.telemetry_guard import TxGuardCounters  # noqa: E402
@@ -102,6 +104,8 @@ class VehicleConfig:
     allow_sysids: frozenset[int] | None = None  # who may send to the vehicle (None: anyone, as PX4)
     signing_key: str | None = None  # key file (PX4's SD-card key); None: key store in memory only
     truth_log: str | None = None  # CSV of the true state (+ '.events.jsonl'); None: none
+    preflight_s: float = BUILTIN_PREFLIGHT_S  # boot: no arming before this, no attitude until shortly before
+    events: tuple = ()  # simulator.events.PlantEvent, times in simulated s since boot
 
 
 class SimVehicle:
@@ -116,6 +120,7 @@ class SimVehicle:
         self.quad = Quadrotor(self.true_params, physics_rate_hz=PHYSICS_RATE_HZ, motor_lag=True)
         self.quad.step(np.zeros(4), CONTROL_DT_S)  # load the compiled physics before we report ready
         self.quad.reset()
+        self.plant_events = EventSchedule(cfg.events, self.true_params)
         # the firmware's allocation and thrust/torque scaling use the nominal vehicle: it does not
         # know the bias (with_bias changes mass and inertia, not the rotor constants)
         self.mixer = Mixer(nominal)
@@ -126,8 +131,10 @@ class SimVehicle:
         self.att_ctrl = AttitudeControl()
         self.rate_ctrl = RateControl()
         self._gains_version = -1
-        self.estimator = Estimator(self.params, own_position=cfg.own_position, seed=cfg.seed)
-        self.firmware = Firmware(self.params, has_gps=cfg.own_position)
+        self.boot = BootModel(cfg.preflight_s)
+        self.estimator = Estimator(self.params, own_position=cfg.own_position, seed=cfg.seed,
+                                   attitude_init_s=self.boot.attitude_ready_s)
+        self.firmware = Firmware(self.params, has_gps=cfg.own_position, boot=self.boot)
         self.rx = RxCounters()
         self.tx_guard = TxGuardCounters()  # telemetry saturated or skipped (never raised)
         self.nonfinite_commands = 0  # rotor commands with NaN/inf replaced by motors off
@@ -156,6 +163,8 @@ class SimVehicle:
                                lambda: self.clock.now_s, self.rx, self.receiver.dispatch, self._rejected,
                                lambda text: self._log(text))  # late-bound: a harness may replace _log
         self.linkset.set_policy(self.signing.state, cfg.allow_sysids)
+        self.texts = StatusTextService(self.links, lambda: self.clock.now_s, self.linkset.send)
+        self.receiver.add_handler("HEARTBEAT", self.texts.handle_heartbeat)
         if cfg.pose is not None:
             self.pose = PoseStream(cfg.pose, seed=cfg.seed)
         self.signing.bind(self.links, self.pose.mav if self.pose is not None else None)
@@ -207,8 +216,8 @@ class SimVehicle:
         self.linkset.receive_datagram(data, addr, link)
 
     def statustext(self, severity: int, text: str) -> None:
-        """A STATUSTEXT (at most 50 characters) on every link."""
-        self.linkset.send_all(lambda: _statustext(severity, text))
+        """A STATUSTEXT on every link where a GCS is connected, chunked (``simulator.statustext``)."""
+        self.texts.post(severity, text)
 
     def _rejected(self, m, reason: str, addr: tuple, link) -> None:
         if m.get_type() in LOGGED_REJECTS:
@@ -287,6 +296,9 @@ class SimVehicle:
             self._rotor_cmd[:] = 0.0
             self.rate_ctrl.reset_integral()
         self.flush_firmware()
+        if self.plant_events.pending and self.plant_events.next_time_s() <= now + 1e-9:
+            for ev in self.plant_events.apply_due(self.quad, now):
+                self.events.record("plant", ev.describe(), None, f"plant: {ev.describe()}"[:50])
         # physics, split at mocap capture instants (1 ms grid)
         t_end = round(now + CONTROL_DT_S, 6)
         t = now
@@ -369,6 +381,7 @@ class SimVehicle:
                 "estimator": vars(self.estimator.stats), "firmware": vars(self.firmware.counters),
                 "events": dict(self.events.counts, suppressed=self.events.suppressed),
                 "signing": self.signing.stats(),
+                "statustext": self.texts.stats(),
                 "truth_log": self.truth.stats() if self.truth is not None else None,
                 "gc_collections": list(self.gc.collections),
                 "gc_pause_max_ms": round(max(self.gc.pause_ms, default=0.0), 3)}
@@ -406,10 +419,6 @@ class SimVehicle:
                 if self.pose is not None:
                     self.pose.deliver_due(self.clock.now_s)
                 self.linkset.flush_delayed(self.clock.now_s)
-
-
-def _statustext(severity: int, text: str):
-    return M.MAVLink_statustext_message(severity, text.encode()[:50])
 
 
 __all__ = ["CONTROL_DT_S", "PHYSICS_RATE_HZ", "RxCounters", "Sender", "SimVehicle", "VehicleConfig"]

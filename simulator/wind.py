@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy import signal
@@ -110,6 +111,21 @@ def dryden_psd(cfg: DrydenConfig, f_hz: np.ndarray) -> np.ndarray:
     return np.array(rows)
 
 
+@lru_cache(maxsize=64)
+def _discrete_filters(cfg: DrydenConfig, dt_s: float) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """(b, a) of the ZOH-discretised H_u, H_v, H_w at dt_s, designed once per configuration
+    (cont2discrete costs ~6 ms, a study flies thousands of runs of one configuration); the
+    arrays are read-only, shared by every generator of that configuration."""
+    out = []
+    for num, den in dryden_transfer_functions(cfg):
+        b, a, _ = signal.cont2discrete((num, den), dt_s, method="zoh")
+        b = np.atleast_1d(np.squeeze(b)).copy()
+        a = np.atleast_1d(np.squeeze(a)).copy()
+        b.flags.writeable = a.flags.writeable = False
+        out.append((b, a))
+    return tuple(out)
+
+
 class DrydenTurbulence:
     """Seeded Dryden generator on a fixed time grid of dt_s; continuous across blocks.
 
@@ -123,12 +139,7 @@ class DrydenTurbulence:
             raise ValueError("dt_s must be > 0")
         self.dt_s = float(dt_s)
         self._rng = np.random.default_rng(seed)
-        self._filters = []
-        for num, den in dryden_transfer_functions(cfg):
-            b, a, _ = signal.cont2discrete((num, den), self.dt_s, method="zoh")
-            b = np.atleast_1d(np.squeeze(b))
-            a = np.atleast_1d(np.squeeze(a))
-            self._filters.append((b, a, np.zeros(max(len(a), len(b)) - 1)))
+        self._filters = [(b, a, np.zeros(max(len(a), len(b)) - 1)) for b, a in _discrete_filters(cfg, self.dt_s)]
         c, s = math.cos(cfg.direction_rad), math.sin(cfg.direction_rad)
         # wind-axes (u along the mean wind, v to its right, w down) -> NED
         self._to_ned = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

@@ -38,6 +38,7 @@ from .signing import SigningConfig, SigningState
 from .timesync import TimeSyncEstimator
 from .transport import TransportError, open_transport
 from .urls import Endpoint, parse_url
+from .vehicle_readiness import StatusTextAssembler
 
 # Systems that are not autopilots: never picked as the target.
 _NOT_VEHICLE_TYPES = {mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER}
@@ -212,6 +213,7 @@ class Link(CommandsMixin):
         self.param_types: dict[str, int] = {}
         self.statustexts: deque[tuple[float, int, str]] = deque(maxlen=50)
         self.statustext_count = 0
+        self._statustext_asm = StatusTextAssembler()
         self.timesync = TimeSyncEstimator()
         self._ts_pending: dict[int, int] = {}
         self.rx_error: BaseException | None = None
@@ -411,6 +413,8 @@ class Link(CommandsMixin):
             self._bad(1)
             return
         buf = m._msgbuf
+        if t.startswith("UNKNOWN_"):
+            _header_from_frame(m, buf)
         if buf[0] == 0xFD and buf[2] & 1:
             self.rx_signed_frames += 1
         if self.policy.accept(m) is not None:
@@ -422,14 +426,17 @@ class Link(CommandsMixin):
         if self.target_system and m.get_srcSystem() == self.target_system:
             self._count_seq(m)
         self.latest[t] = m
+        if self._statustext_asm.pending and t != "STATUSTEXT":
+            self._add_statustexts(self._statustext_asm.flush(self._rx_ns * 1e-9))
         if t == "HEARTBEAT":
             self._on_heartbeat(m)
         elif t == "TIMESYNC":
             self._on_timesync(m)
         elif t == "STATUSTEXT":
             text = m.text.decode(errors="replace") if isinstance(m.text, bytes) else m.text
-            self.statustexts.append((self._rx_ns * 1e-9, m.severity, text.rstrip("\x00")))
-            self.statustext_count += 1
+            done = self._statustext_asm.add(m.severity, text, getattr(m, "id", 0) or 0,
+                                            getattr(m, "chunk_seq", 0) or 0, self._rx_ns * 1e-9)
+            self._add_statustexts(done)
         with self._subs_lock:
             subs = list(self._subs.get(t, ())) + list(self._subs.get("*", ()))
             cbs = list(self._callbacks.get(t, ()))
@@ -440,6 +447,12 @@ class Link(CommandsMixin):
                 cb(m)
             except Exception as exc:  # a faulty callback must not stop reception
                 self.rx_error = exc
+
+    def _add_statustexts(self, done) -> None:
+        """Completed texts (chunks joined, sitl_bridge.vehicle_readiness.StatusTextAssembler)."""
+        for sev, text in done:
+            self.statustexts.append((self._rx_ns * 1e-9, sev, text))
+            self.statustext_count += 1
 
     def _count_seq(self, m) -> None:
         comp, seq = m.get_srcComponent(), m.get_seq()
@@ -565,3 +578,16 @@ def connect(url: str, *, wait_heartbeat_s: float | None = 10.0, baud: int | None
             link.close()
             raise
     return link
+
+
+def _header_from_frame(m, buf) -> None:
+    """A message pymavlink does not know (PX4's ESC_INFO 290, ESC_STATUS 291, ... at 10 Hz) keeps
+    a zero header: its sender and sequence number taken from its own frame, so it counts in its
+    sender's sequence instead of leaving a gap there (6 % "packet loss" against PX4, none real)."""
+    if len(buf) >= 10 and buf[0] == 0xFD:
+        hdr = mavlink.MAVLink_header(m._header.msgId, buf[2], buf[3], buf[1], buf[4], buf[5], buf[6])
+    elif len(buf) >= 6 and buf[0] == 0xFE:
+        hdr = mavlink.MAVLink_header(m._header.msgId, 0, 0, buf[1], buf[2], buf[3], buf[4])
+    else:
+        return
+    m._header = hdr

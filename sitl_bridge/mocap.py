@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl_bridge.timesync import stamp_for_vehicle_usec
+
 NAN = float("nan")
 # Diagonal of the 6x6 upper-triangle, row-major covariance (x, y, z, roll, pitch, yaw).
 COV_DIAGONAL_INDEX = (0, 6, 11, 15, 18, 20)
@@ -97,14 +99,15 @@ class PoseForwarder:
         self.reset_counter = 0
 
     def forward(self, pose: Pose) -> None:
-        """pose.time_usec must already be in the vehicle's clock."""
+        """pose.time_usec in the vehicle's clock; sent in ours (sitl_bridge.timesync.stamp_for_vehicle_usec)."""
+        stamp = stamp_for_vehicle_usec(self.link, pose.time_usec)
         if self.cfg.message == "odometry":
-            self.link.send_msg("odometry", pose.time_usec, self._frame, mavlink.MAV_FRAME_BODY_FRD,
+            self.link.send_msg("odometry", stamp, self._frame, mavlink.MAV_FRAME_BODY_FRD,
                                *pose.pos_ned_m, list(pose.quat_wxyz), NAN, NAN, NAN, NAN, NAN, NAN,
                                self._cov, self._nan_cov, self.reset_counter,
                                mavlink.MAV_ESTIMATOR_TYPE_VISION, self.cfg.quality)
         else:
             r, p, y = euler_of_quat(pose.quat_wxyz)
-            self.link.send_msg("vision_position_estimate", pose.time_usec, *pose.pos_ned_m, r, p, y,
+            self.link.send_msg("vision_position_estimate", stamp, *pose.pos_ned_m, r, p, y,
                                self._cov, self.reset_counter)
         self.sent += 1

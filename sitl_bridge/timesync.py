@@ -10,6 +10,7 @@ whose RTT exceeds 3x the best recent RTT are rejected: they carry queueing delay
 
 from __future__ import annotations
 
+import time
 from collections import deque
 from dataclasses import dataclass
 
@@ -87,3 +88,23 @@ class TimeSyncEstimator:
 
     def to_vehicle_usec(self, local_ns: int) -> int:
         return self.to_vehicle_ns(local_ns) // 1000
+
+    def to_local_ns(self, vehicle_ns: int) -> int:
+        """The inverse of to_vehicle_ns: our clock when the vehicle's read vehicle_ns."""
+        if not self.samples:
+            raise RuntimeError("TIMESYNC has no sample yet: the vehicle clock is unknown")
+        return int(self._t0 + (vehicle_ns - self._a) / self._b)
+
+
+def stamp_for_vehicle_usec(link, vehicle_usec: int) -> int:
+    """time_usec of a pose sent to the vehicle (ODOMETRY, VISION_POSITION_ESTIMATE): in OUR clock,
+    the one our answers to its TIMESYNC requests carry. PX4 maps such a stamp into its own clock
+    (Timesync::sync_stamp: stamp + its offset estimate, once converged after ~50 s of exchanges;
+    before that it stamps the arrival). Sent in the vehicle's clock the offset was added twice,
+    and EKF2 stopped fusing vision ~50 s in wherever the two clocks differ (real hardware; our
+    HIL backend). ``vehicle_usec``: the capture time in the vehicle's clock; without a TIMESYNC
+    fit: now (what PX4 would use anyway)."""
+    ts = getattr(link, "timesync", None)
+    if ts is None or not ts.valid:
+        return time.monotonic_ns() // 1000
+    return ts.to_local_ns(vehicle_usec * 1000) // 1000

@@ -12,7 +12,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from simulator.launch import FaultConfig, SimConfig, free_udp_port, start_simulator
+from simulator.launch import FaultConfig, SimConfig, SimulatorError, free_udp_port, start_simulator
 
 SPEED = 3.0
 SEED = 7
@@ -49,10 +49,58 @@ def _wait_armed(events: Path, proc, timeout_s: float) -> bool:
     return False
 
 
-def fly(log_dir: Path, attack: list[str] | None = None, *, mitm: list[str] | None = None,
-        after_armed_s: float = 1.5, sim: dict | None = None, fly_args: list[str] = (),
-        faults: dict | None = None, mission: str = "square", track_scale: str = TRACK_SCALE,
-        builtin_land: bool = True, link_mitm: list[str] | None = None, key: str | None = None) -> Flight:
+# "flight unaffected": the 3-D RMSE within 30 % (+2 mm) of a clean flight of the same seed. The
+# flights run at 3x on a shared 2-core machine, so they are not bit-repeatable: clean flights of
+# one seed spread by about +-20 % here (7.6-10.6 mm through the proxy). An accepted forged pose
+# moves the vehicle by centimetres, far outside this bound.
+RMSE_RATIO = 1.3
+RMSE_SLACK_M = 2e-3
+PORT_RACE = "Address already in use"
+
+
+def unaffected(f: Flight, ref: Flight) -> bool:
+    return f.rmse_m <= RMSE_RATIO * ref.rmse_m + RMSE_SLACK_M
+
+
+def _load(f: Flight) -> int:
+    c = f.summary.get("counts", {})
+    return int(c.get("late_poses", 0)) + int(c.get("overruns", 0))
+
+
+def starved(f: Flight, ref: Flight) -> bool:
+    """The agent's own counts show CPU starvation: late poses and loop overruns well above
+    the clean flight's (another job on the machine, not the attack, took the cores)."""
+    return _load(f) > 2 * _load(ref) + 50
+
+
+def fly_unaffected(ref: Flight, log_dir: Path, *args, **kw) -> Flight:
+    """fly(); flown once more only when the RMSE is out of bound *and* the agent counted CPU
+    starvation, so that a busy machine is not read as a successful attack. The caller still
+    asserts the bound on the flight returned."""
+    f = fly(log_dir, *args, **kw)
+    if f.summary.get("metrics") and not unaffected(f, ref) and starved(f, ref):
+        print(f"re-flown: RMSE {f.rmse_m * 1e3:.1f} mm vs {ref.rmse_m * 1e3:.1f} mm with "
+              f"{_load(f)} late poses + overruns (clean {_load(ref)})")
+        f = fly(log_dir.with_name(log_dir.name + "-refly"), *args, **kw)
+    return f
+
+
+def fly(log_dir: Path, *args, **kw) -> Flight:
+    """_fly_once(), again on fresh ports (and a fresh log directory) if a port probed free was
+    taken by another process before the agent bound it (the probe-then-bind race of free ports)."""
+    for attempt in range(3):
+        try:
+            return _fly_once(log_dir if attempt == 0 else log_dir.with_name(f"{log_dir.name}-port{attempt}"),
+                             *args, **kw)
+        except (AssertionError, SimulatorError) as exc:
+            if PORT_RACE not in str(exc) or attempt == 2:
+                raise
+
+
+def _fly_once(log_dir: Path, attack: list[str] | None = None, *, mitm: list[str] | None = None,
+              after_armed_s: float = 1.5, sim: dict | None = None, fly_args: list[str] = (),
+              faults: dict | None = None, mission: str = "square", track_scale: str = TRACK_SCALE,
+              builtin_land: bool = True, link_mitm: list[str] | None = None, key: str | None = None) -> Flight:
     """Fly `square` (track scale 0.5, speed 3) with an optional attacker started
     ``after_armed_s`` wall seconds after arming (``attack``: attacker argv with the
     placeholders {pose}, {link}, {vehicle}), or an attacker in the pose path (``mitm``)."""

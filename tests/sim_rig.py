@@ -10,9 +10,14 @@ from simulator.plant import PlantState
 from simulator.vehicle import CONTROL_DT_S, SimVehicle
 
 
+# the boot's preflight period of the tests' vehicles (simulated s): short, so no test waits long
+TEST_PREFLIGHT_S = 1.0
+
+
 def vehicle(speed: float = 1000.0, offboard_port: int | None = None, faults: FaultConfig = FaultConfig(),
             **kw) -> SimVehicle:
     """A vehicle with its own position estimate, only the offboard link open."""
+    kw.setdefault("preflight_s", TEST_PREFLIGHT_S)
     cfg = SimConfig(speed=speed, offboard_port=offboard_port or free_udp_port(), vehicle_port=0, gcs_port=0,
                     pose_port=0, own_position=True, faults=faults, **kw)
     return SimVehicle(vehicle_config(cfg))
@@ -34,7 +39,7 @@ def hover_in_offboard(v: SimVehicle, q=(1.0, 0.0, 0.0, 0.0), thrust=None):
     def feed(vv):
         vv.firmware.on_attitude_setpoint(AttitudeSetpoint(vv.clock.now_s, box["q"], (0.0, 0.0, 0.0),
                                                           box["thrust"]))
-    steps(v, 1.2, feed)  # estimator up (attitude valid after 1 s), on the ground
+    steps(v, 1.2, feed)  # estimator up, preflight over (TEST_PREFLIGHT_S), on the ground
     v.quad.reset(PlantState.hovering(v.true_params, altitude_m=3.0))
     v.step()
     e = v.estimator.est

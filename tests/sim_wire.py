@@ -32,6 +32,10 @@ class WireClient:
         self.parser.robust_parsing = True
         self.received: list[tuple[float, object]] = []  # (wall, msg); msg.get_msgbuf() = raw frame
         self.vehicle_s = 0.0
+        # a HEARTBEAT of this MAV_TYPE every 0.5 s while pumping (None: none); MAV_TYPE_GCS to hear
+        # STATUSTEXT, which the vehicle (as PX4) sends only where a ground station is connected
+        self.keepalive_type: int | None = None
+        self._last_keepalive = 0.0
 
     def frame(self, msg) -> bytes:
         buf = msg.pack(self.mav)
@@ -54,6 +58,9 @@ class WireClient:
                 return True
             if time.monotonic() >= end:
                 return False
+            if self.keepalive_type is not None and time.monotonic() - self._last_keepalive >= 0.5:
+                self._last_keepalive = time.monotonic()
+                self.send(self.heartbeat_msg(self.keepalive_type))
             try:
                 data = self.sock.recv(65535)
             except (socket.timeout, BlockingIOError, ConnectionRefusedError):
@@ -126,8 +133,8 @@ class WireClient:
         pv = self.wait("PARAM_VALUE", lambda m: m.param_id == name, wall_s)
         return None if pv is None else pv.param_value
 
-    def heartbeat_msg(self):
-        return M.MAVLink_heartbeat_message(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 4)
+    def heartbeat_msg(self, mav_type: int = M.MAV_TYPE_ONBOARD_CONTROLLER):
+        return M.MAVLink_heartbeat_message(mav_type, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 4)
 
     def close(self) -> None:
         self.sock.close()

@@ -10,6 +10,7 @@ from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 from offboard.agent.fast_mavlink import AttitudeTargetPacker, OdometryForwarder  # noqa: E402
 from sitl_bridge.mocap import ForwardConfig, Pose, PoseForwarder  # noqa: E402
+from sitl_bridge.timesync import TimeSyncEstimator  # noqa: E402
 
 
 class _Link:
@@ -18,6 +19,8 @@ class _Link:
     def __init__(self) -> None:
         self.sink = Sink()
         self.mav = M.MAVLink(self.sink, 245, 191)
+        self.timesync = TimeSyncEstimator()  # the vehicle's clock 5 s behind ours: stamps map to ours
+        self.timesync.add_exchange(10_000_000_000, 5_000_500_000, 10_001_000_000)
 
     def send(self, msg) -> None:
         self.mav.send(msg)
@@ -39,6 +42,7 @@ def test_odometry_forward_matches_pose_forwarder_bytes():
         assert fast_fwd.sent == 300
         m = M.MAVLink(None, 1, 1).parse_char(fast.sink.out[-1])
         assert m.get_type() == "ODOMETRY" and m.estimator_type == M.MAV_ESTIMATOR_TYPE_VISION
+        assert m.time_usec == 1_000_000 + 10_000 * 299 + 5_000_000  # the capture time in our clock
 
 
 def test_attitude_and_rates_targets_match_pymavlink_bytes():

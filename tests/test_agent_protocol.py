@@ -2,8 +2,10 @@
 
 The peer answers like PX4 v1.15 does where it matters here: OFFBOARD is refused without a
 recent setpoint stream (TEMPORARILY_REJECTED), arming needs OFFBOARD with the stream,
-AUTO.LAND disarms a short while later. It streams ATT_POS_MOCAP (vehicle on the ground)
-to the agent's pose port, and records everything it receives.
+AUTO.LAND disarms a short while later; until ``ready_at_s`` it boots as PX4 does (HEARTBEAT
+UNINIT, no SYS_STATUS pre-arm bit, no ATTITUDE, arming TEMPORARILY_REJECTED with PX4's
+STATUSTEXT). It streams ATT_POS_MOCAP (vehicle on the ground) to the agent's pose port, and
+records everything it receives.
 """
 
 from __future__ import annotations
@@ -37,7 +39,8 @@ def free_port() -> int:
 
 
 class PX4Peer:
-    def __init__(self, link_port: int, pose_port: int, mode: str = "POSCTL"):
+    def __init__(self, link_port: int, pose_port: int, mode: str = "POSCTL", ready_at_s: float = 0.0):
+        self.ready_at_s = ready_at_s
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.settimeout(0.002)
@@ -53,6 +56,9 @@ class PX4Peer:
         self.land_since = None
         self.pose_on = True
         self.log: list[tuple[float, object]] = []
+        self.arm_requests: list[float] = []
+        self.pos_ned_m = (0.0, 0.0, 0.0)
+        self.stamp_shift_us = 0
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self.run, daemon=True)
         self.thread.start()
@@ -72,13 +78,20 @@ class PX4Peer:
             t = self.now()
             if t >= next_hb:
                 base = px4_modes.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (ARMED if self.armed else 0)
+                ready = self.ready
+                state = (mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY) if ready \
+                    else mavlink.MAV_STATE_UNINIT
                 self.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base,
-                                        self.custom_mode, mavlink.MAV_STATE_ACTIVE)
+                                        self.custom_mode, state)
+                health = mavlink.MAV_SYS_STATUS_PREARM_CHECK if ready else 0  # PX4: health only
+                self.mav.sys_status_send(0, 0, health, 0, 12000, -1, -1, 0, 0, 0, 0, 0, 0)
+                if ready:
+                    self.mav.attitude_send(1000 + int(t * 1000), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
                 next_hb = t + 0.1
             if t >= next_pose:
                 if self.pose_on:  # stamped on the 10 ms capture grid, as a mocap system does
-                    usec = 1_000_000 + 10_000 * int(round(next_pose * 100))
-                    msg = self.mocap.att_pos_mocap_encode(usec, [1, 0, 0, 0], 0.0, 0.0, 0.0)
+                    usec = 1_000_000 + 10_000 * int(round(next_pose * 100)) + self.stamp_shift_us
+                    msg = self.mocap.att_pos_mocap_encode(usec, [1, 0, 0, 0], *self.pos_ned_m)
                     self.sock.sendto(msg.pack(self.mocap), self.pose_dest)
                 next_pose += 0.01
             if self.custom_mode == OFFBOARD and self.armed and t - self.last_sp > 0.5:
@@ -109,7 +122,12 @@ class PX4Peer:
                     self.custom_mode = want
             elif m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
                 if m.param1 == 1:
-                    if self.custom_mode == OFFBOARD and self.now() - self.last_sp > 0.5:
+                    self.arm_requests.append(self.now())
+                    if not self.ready:
+                        r = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+                        self.mav.statustext_send(mavlink.MAV_SEVERITY_CRITICAL,
+                                                 b"Arming denied: Resolve system health failures first\t")
+                    elif self.custom_mode == OFFBOARD and self.now() - self.last_sp > 0.5:
                         r = mavlink.MAV_RESULT_DENIED
                     elif self.custom_mode == OFFBOARD and not self.armed and self.refuse_arm_in_offboard:
                         r = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
@@ -127,6 +145,13 @@ class PX4Peer:
                 self.mav.param_value_send(b"MPC_THR_HOVER", 0.45, mavlink.MAV_PARAM_TYPE_REAL32, 2, 0)
 
     refuse_arm_in_offboard = False
+
+    @property
+    def ready(self) -> bool:
+        """Booted, and not disarmed in OFFBOARD without a setpoint stream (PX4 v1.15.4: the
+        mode's requirement fails there, HEARTBEAT UNINIT, no pre-arm bit)."""
+        no_stream = self.custom_mode == OFFBOARD and not self.armed and self.now() - self.last_sp > 0.5
+        return self.now() >= self.ready_at_s and not no_stream
     obl_rc_act = 4
 
     def received(self, mtype, pred=lambda m: True):
@@ -162,14 +187,15 @@ duration_s = 1.0
 def rig(tmp_path):
     made = []
 
-    def make(hold_s=0.2, mode="POSCTL"):
+    def make(hold_s=0.2, mode="POSCTL", ready_at_s=0.0, **agent_kw):
         link_port, pose_port = free_port(), free_port()
-        peer = PX4Peer(link_port, pose_port, mode)
+        peer = PX4Peer(link_port, pose_port, mode, ready_at_s)
         link = connect(f"udpin://127.0.0.1:{link_port}", wait_heartbeat_s=5, heartbeat_rate_hz=5)
         pose = MocapLinkSource(f"udpin://127.0.0.1:{pose_port}")
         (tmp_path / "m.toml").write_text(textwrap.dedent(MISSION.format(hold=hold_s)))
         mission = load_mission(tmp_path / "m.toml")
-        agent = Agent(link, pose, mission, AgentConfig(startup_timeout_s=8.0), tmp_path / "log")
+        agent = Agent(link, pose, mission, AgentConfig(**{"startup_timeout_s": 8.0, **agent_kw}),
+                      tmp_path / "log")
         made.append((peer, link, pose))
         return peer, agent
 
@@ -217,6 +243,8 @@ def test_offboard_entry_order_stream_then_offboard_then_arm(rig):
 
 
 def test_quirk_disarmed_in_offboard_goes_to_loiter_first(rig):
+    """PX4 left in OFFBOARD after a landing is not ready to arm there: the agent must leave the
+    mode before readiness can come (waiting for it alone timed out: exit 6 on PX4 SITL)."""
     peer, agent = rig(mode="OFFBOARD")
     peer.refuse_arm_in_offboard = False
     th, out = run_agent(agent)
@@ -288,7 +316,7 @@ def test_refused_offboard_aborts_before_takeoff_with_reason(rig):
     th.join(20)
     s = out["summary"]
     assert s["status"] == "refused" and s["exit_code"] == 6
-    assert "MAV_RESULT_TEMPORARILY_REJECTED" in s["error"] and "not ready" in s["error"]
+    assert "MAV_RESULT_TEMPORARILY_REJECTED" in s["error"] and "after the vehicle reported ready" in s["error"]
     assert "command_retry" in events(s)
     assert not peer.armed
 
@@ -331,3 +359,76 @@ def test_reference_prepared_ahead_equals_the_reference_at_the_pose_time(rig):
     # reference, and every one of them equals the reference evaluated on the spot
     assert len(seen) > 100 and all(seen)
     assert agent.counts["refs_ahead"] > 0.5 * len(seen)
+
+
+def test_waits_for_a_booting_vehicle_then_flies(rig):
+    """PX4 refuses arming until its checks pass: the agent sends no arm request before the
+    vehicle is ready, says what it waits for, and then flies."""
+    peer, agent = rig(ready_at_s=2.0)
+    lines = []
+    agent.notify = lines.append
+    th, out = run_agent(agent)
+    th.join(25)
+    s = out["summary"]
+    assert s["status"] == "completed", s["events"]
+    assert peer.arm_requests and min(peer.arm_requests) >= 2.0
+    assert any("pre-flight checks (HEARTBEAT system_status UNINIT)" in x and "pre-arm checks" in x
+               and "no ATTITUDE" in x for x in lines), lines
+    assert any(x.startswith("vehicle ready to arm after") for x in lines), lines
+
+
+def test_vehicle_never_ready_is_refused_with_what_was_missing(rig):
+    peer, agent = rig(ready_at_s=1e9, ready_timeout_s=1.5)
+    th, out = run_agent(agent)
+    th.join(15)
+    s = out["summary"]
+    assert s["status"] == "refused" and s["exit_code"] == 6, s["verdict"]
+    assert "not ready to arm after 1.5 s" in s["error"] and "pre-arm checks" in s["error"]
+    assert not peer.arm_requests and not peer.received("SET_ATTITUDE_TARGET")
+
+
+def test_on_the_ground_a_reset_estimate_is_locked_again_and_flown_from(rig):
+    """PX4's EKF2 moves its local position by metres when it starts fusing GPS (15 m on SIH,
+    ~31 s after boot): before arming the agent locks onto the new stream instead of rejecting it
+    for ever, and takes the arming origin from it."""
+    peer, agent = rig(ready_at_s=2.5)
+    th, out = run_agent(agent)
+    time.sleep(1.0)
+    peer.pos_ned_m = (3.0, -15.0, 0.0)
+    th.join(25)
+    s = out["summary"]
+    assert s["status"] == "completed", s["verdict"]
+    re = [e for e in s["events"] if e["event"] == "pose_reacquire"]
+    assert len(re) == 1 and "jumped by 15.30 m" in re[0]["detail"], re
+    armed = next(e for e in s["events"] if e["event"] == "armed")
+    assert "(3.0, -15.0, 0.0)" in armed["detail"]
+
+
+def test_never_arms_without_a_fresh_pose(rig):
+    """Poses stop while the agent waits for the vehicle: it does not ask for OFFBOARD or arm on
+    predictions; once poses are back it flies."""
+    peer, agent = rig(ready_at_s=2.0)
+    th, out = run_agent(agent)
+    time.sleep(1.0)
+    peer.pose_on = False
+    time.sleep(2.5)
+    off_until = peer.now()
+    peer.pose_on = True
+    th.join(25)
+    s = out["summary"]
+    assert s["status"] == "completed", s["verdict"]
+    assert "pose_stale" in events(s)
+    assert peer.arm_requests and min(peer.arm_requests) > off_until
+
+
+def test_a_stream_rejected_after_the_first_lock_ends_the_wait(rig):
+    """Poses accepted once, then only rejected ones (stamped 5 s in the future) while the
+    vehicle is still booting: the agent does not wait for ever, it ends link_lost / no_pose."""
+    peer, agent = rig(ready_at_s=1e9, startup_timeout_s=1.5)
+    th, out = run_agent(agent)
+    time.sleep(1.0)
+    peer.stamp_shift_us = 5_000_000
+    th.join(15)
+    s = out["summary"]
+    assert s["status"] == "link_lost" and s["verdict"]["cause"] == "no_pose", s["verdict"]
+    assert "time_future" in s["error"] and not peer.arm_requests

@@ -7,11 +7,12 @@ import math
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from offboard.agent import safety
 from offboard.agent.estimator import StateEstimator, body_to_euler_rates, euler_to_body_rates
-from offboard.agent.filters import LowPass
+from offboard.agent.filters import LowPass, butter_lowpass_sos
 from offboard.agent.hover import HoverThrustEstimator
 from offboard.control.translational_fl import quat_from_euler
 from offboard.flightlog import FlightLog
@@ -26,6 +27,26 @@ def test_lowpass_passes_dc_and_attenuates_nyquist():
     lp.reset()
     alt = [lp.step(((-1.0) ** k,))[0] for k in range(200)]
     assert max(abs(v) for v in alt[-50:]) < 0.05
+
+
+@pytest.mark.parametrize("order", [1, 2, 3, 4, 5, 6])
+@pytest.mark.parametrize("cutoff_hz, rate_hz", [(10.0, 100.0), (2.0, 100.0), (0.3, 100.0), (45.0, 100.0), (5.0, 250.0)])
+def test_butterworth_design_is_scipys(order, cutoff_hz, rate_hz):
+    """The hand-written design has scipy.signal.butter's response (and, for order 2, its
+    coefficients): the same filter, without importing scipy.signal at every agent start."""
+    from scipy import signal
+
+    ours = np.array(butter_lowpass_sos(order, cutoff_hz, rate_hz))
+    ref = signal.butter(order, cutoff_hz, fs=rate_hz, output="sos")
+    w = np.linspace(0.0, np.pi, 257)
+    _, h_ours = signal.sosfreqz(ours, worN=w)
+    _, h_ref = signal.sosfreqz(ref, worN=w)
+    assert np.max(np.abs(h_ours - h_ref)) < 1e-12
+    x = np.zeros(300)
+    x[0] = 1.0
+    assert np.max(np.abs(signal.sosfilt(ours, x) - signal.sosfilt(ref, x))) < 1e-12
+    if order == 2:
+        assert np.allclose(ours, ref, rtol=0, atol=1e-14)
 
 
 def test_estimator_velocity_and_rates_from_poses():

@@ -3,18 +3,18 @@ built-in simulator while a second process (tests/attacker.py) attacks over real 
 asserts the reaction written down first in EXPECTED. docs/security.md tabulates expected vs
 measured (benchmarks/attack_suite.py prints the same table with the RMSE ratios).
 
-Every case must leave the flight `completed` with the 3-D position RMSE within 10 % of a
-clean flight of the same seed (plus 1 mm: the clean flights' own spread here is ~5 %), and
-the rejections counted by reason.
+Every case must leave the flight `completed` with the 3-D position RMSE within 30 % (+2 mm)
+of a clean flight of the same seed (tests/attack_rig.py says why: clean flights at 3x on this
+machine spread by about +-20 %; an accepted forged pose costs centimetres), and the rejections
+counted by reason. A flight out of that bound is flown once more only when the agent's own
+counts show CPU starvation (late poses + overruns > 2x the clean flight's + 50).
 """
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 
-from tests.attack_rig import fly
+from tests.attack_rig import fly, fly_unaffected, unaffected
 
 # the flood's rate per port in the suite: at 5,000/s (15k/s in all, the rate the issue measured;
 # benchmarks/attack_suite.py flies that) the attacker's own Python loop takes one of the two
@@ -102,6 +102,17 @@ def clean(tmp_path_factory):
     return f
 
 
+@pytest.fixture(scope="module")
+def clean_mitm(tmp_path_factory):
+    """The clean flight through the same in-path proxy, forging nothing: the reference of the
+    mitm cases (the proxy's own forwarding delay and CPU share are not the attack's doing; against
+    the direct flight a loaded run measured 0.019 m vs 0.009 m for one forged pose)."""
+    f = fly(tmp_path_factory.mktemp("clean_mitm"), mitm=["--delay", "1.5", "--duration", "0"])
+    assert f.rc == 0 and f.summary["status"] == "completed", f.out
+    assert f.attacker["forged"] == 0 and f.attacker["forwarded"] > 0, f.attacker
+    return f
+
+
 def _counted(summary: dict, port: str, reason: str) -> int:
     return sum(v.get(reason, 0) for k, v in summary["rejections"].items() if k.startswith(port))
 
@@ -114,12 +125,13 @@ SUITE_CASES = [c for c in EXPECTED if c not in ("forged_poses_sysid99", "junk_li
 
 @pytest.mark.timeout(150)
 @pytest.mark.parametrize("case", SUITE_CASES)
-def test_attack_leaves_the_flight_complete(tmp_path, clean, case):
+def test_attack_leaves_the_flight_complete(tmp_path, request, case):
     attack, mitm, (port, reason), _ = EXPECTED[case]
-    f = fly(tmp_path, attack, mitm=mitm)
+    ref = request.getfixturevalue("clean_mitm" if mitm else "clean")
+    f = fly_unaffected(ref, tmp_path, attack, mitm=mitm)
     s = f.summary
     assert f.rc == 0 and s["status"] == "completed", (s["verdict"], f.out[-2000:])
-    assert f.rmse_m <= 1.1 * clean.rmse_m + 1e-3, (f.rmse_m, clean.rmse_m)
+    assert unaffected(f, ref), (f.rmse_m, ref.rmse_m, s["counts"])
     assert _counted(s, port, reason) > 0, s["rejections"]
     if mitm and "future" in case:
         # no lock-out: the real poses kept coming in (no hold, no prediction run)
@@ -128,6 +140,8 @@ def test_attack_leaves_the_flight_complete(tmp_path, clean, case):
     if mitm and "off" in case:  # every forged twin rejected: forged poses were never forwarded
         assert _counted(s, "pose_gate", "position_jump") >= 0.9 * f.attacker["forged"], (s["rejections"], f.attacker)
         assert s["counts"]["forwarded_poses"] <= s["counts"]["poses"] + s["counts"]["skipped_poses"]
+    if mitm and "twins" in case:  # every twin rejected: none inside the 4 ms of an accepted pose got in
+        assert _counted(s, "pose_gate", "too_soon") >= 0.95 * f.attacker["forged"] > 50, (s["rejections"], f.attacker)
     if case.startswith("junk"):
         # the junk went to the link: every datagram of it counted, none answered
         assert _counted(s, "vehicle_link", "foreign_address") >= 0.5 * f.attacker["sent"], s["rejections"]
@@ -135,33 +149,49 @@ def test_attack_leaves_the_flight_complete(tmp_path, clean, case):
 
 
 @pytest.fixture(scope="module")
-def clean_signed(tmp_path_factory, keys):
-    f = fly(tmp_path_factory.mktemp("clean_signed"), key=keys[0])
+def clean_signed_link(tmp_path_factory, keys):
+    """The signed clean flight through the same vehicle-link proxy, forging nothing: the
+    reference of the link-mitm cases (as clean_mitm is of the pose-path ones; against the direct
+    flight a replay case measured 13.3 mm vs 7.5 mm with nothing accepted)."""
+    f = fly(tmp_path_factory.mktemp("clean_signed_link"), link_mitm=IN_PATH[:2] + ["--duration", "0"], key=keys[0])
     assert f.rc == 0 and f.summary["status"] == "completed", f.out
+    assert f.attacker["forwarded"] > 0 and not f.attacker["captured"] + f.attacker["injected"], f.attacker
     assert f.sim_stats["rx"]["rejected"].get("unsigned", 0) == 0, f.sim_stats["rx"]  # our frames signed
     return f
 
 
+@pytest.fixture(scope="module")
+def clean_signed_mitm(tmp_path_factory, keys):
+    """The signed clean flight through the pose-path proxy, forging nothing."""
+    f = fly(tmp_path_factory.mktemp("clean_signed_mitm"), mitm=["--delay", "1.5", "--duration", "0"], key=keys[0])
+    assert f.rc == 0 and f.summary["status"] == "completed", f.out
+    assert f.attacker["forged"] == 0 and f.attacker["forwarded"] > 0, f.attacker
+    return f
+
+
+# the suite flies one case per defence of the signed link (unsigned, replay); benchmarks/attack_suite.py
+# flies every one (docs/security.md). Without a flight, tests/test_sim_security.py checks on the
+# simulator's real sockets what the others fly: wrongly signed commands rejected and obeyed when
+# signed (the bad_signature path: commands_wrong_key, forged_vision_wrong_key, another link id),
+# SETUP_SIGNING as PX4 takes it (rogue_setup_signing); a second agent is the unsigned path.
+SIGNED_SUITE_CASES = ["commands_unsigned", "replay_same_link"]
+
+
 @pytest.mark.timeout(150)
-@pytest.mark.parametrize("case", list(EXPECTED_SIGNED))
-def test_attack_with_signing_leaves_the_flight_complete(tmp_path, keys, clean_signed, case):
+@pytest.mark.parametrize("case", SIGNED_SUITE_CASES)
+def test_attack_with_signing_leaves_the_flight_complete(tmp_path, keys, clean_signed_link, case):
     link_mitm, reason, _ = EXPECTED_SIGNED[case]
     link_mitm = [a.replace("{wrong_key}", keys[1]) for a in link_mitm]
-    key_text = Path(keys[0]).read_text()
-    f = fly(tmp_path, link_mitm=link_mitm, key=keys[0])
+    f = fly_unaffected(clean_signed_link, tmp_path, link_mitm=link_mitm, key=keys[0])
     s = f.summary
     assert f.rc == 0 and s["status"] == "completed", (s["verdict"], f.out[-2000:])
-    assert f.rmse_m <= 1.1 * clean_signed.rmse_m + 1e-3, (f.rmse_m, clean_signed.rmse_m)
+    assert unaffected(f, clean_signed_link), (f.rmse_m, clean_signed_link.rmse_m, s["counts"])
     rejected = f.sim_stats["rx"]["rejected"]
     assert rejected.get(reason, 0) > 0, f.sim_stats["rx"]
     names = f.names()
     assert "disarmed_in_flight" not in names and "offboard_lost" not in names
     sent = f.attacker["replayed"] + f.attacker["injected"]
     assert sent > 10 and rejected[reason] >= 0.9 * sent, (f.attacker, rejected)
-    if case == "rogue_setup_signing":
-        setup = f.sim_stats["signing"]["setup_signing"]
-        assert not {"key_accepted", "signing_disabled"} & set(setup), setup
-        assert Path(keys[0]).read_text() == key_text  # the vehicle's key file is untouched
 
 
 @pytest.mark.timeout(150)
@@ -186,16 +216,17 @@ def test_without_signing_an_allow_list_stops_other_systems(tmp_path):
 
 
 @pytest.mark.timeout(150)
-def test_signed_mocap_stream_rejects_forged_poses_in_path(tmp_path, keys, clean_signed):
+def test_signed_mocap_stream_rejects_forged_poses_in_path(tmp_path, keys, clean_signed_mitm):
     """With a key, the built-in simulator signs its pose stream and the agent accepts only
     signed poses: unsigned twins injected in the pose path (a bridge or switch taken over)
     are rejected at the source, before the plausibility gate sees them."""
-    f = fly(tmp_path, mitm=["--delay", "1.5", "--duration", "3", "--offset-m", "0.02"], key=keys[0])
+    f = fly_unaffected(clean_signed_mitm, tmp_path, mitm=["--delay", "1.5", "--duration", "3", "--offset-m", "0.02"],
+                       key=keys[0])
     s = f.summary
     assert f.rc == 0 and s["status"] == "completed", (s["verdict"], f.out[-1500:])
     src = next(v for k, v in s["rejections"].items() if k.startswith("pose_source"))
     assert src.get("unsigned", 0) >= 0.9 * f.attacker["forged"] > 50, (src, f.attacker)
-    assert f.rmse_m <= 1.1 * clean_signed.rmse_m + 1e-3
+    assert unaffected(f, clean_signed_mitm), (f.rmse_m, clean_signed_mitm.rmse_m, s["counts"])
 
 
 @pytest.mark.timeout(150)

@@ -239,15 +239,24 @@ def test_timesync_estimator_rejects_slow_exchanges():
 
 
 def test_pose_forwarded_as_vision_odometry_with_covariance(peer_link):
+    """Stamped in OUR clock, the one our TIMESYNC answers carry: PX4's Timesync::sync_stamp adds
+    its offset to it (sent in the vehicle's clock the offset was added twice: EKF2 dropped vision
+    ~50 s in wherever the clocks differ). The peer's clock here is 7 s ahead of ours."""
     peer, link = peer_link
+    link.timesync.samples.clear()
+    now = time.monotonic_ns()
+    for k in range(3):
+        t = now - (3 - k) * 10**9
+        link.timesync.add_exchange(t, t + 7 * 10**9 + 500_000, t + 1_000_000)
     fwd = PoseForwarder(link)
-    pose = Pose(123_456_789, (1.0, -2.0, -1.5), (math.cos(0.2), 0.0, 0.0, math.sin(0.2)))
+    capture_vehicle_usec = (now + 7 * 10**9) // 1000 - 20_000  # captured 20 ms ago, vehicle clock
+    pose = Pose(capture_vehicle_usec, (1.0, -2.0, -1.5), (math.cos(0.2), 0.0, 0.0, math.sin(0.2)))
     fwd.forward(pose)
     deadline = time.monotonic() + 2
     while not peer.of_type("ODOMETRY") and time.monotonic() < deadline:
         time.sleep(0.01)
     m = peer.of_type("ODOMETRY")[0]
-    assert m.time_usec == 123_456_789
+    assert abs(m.time_usec - (now // 1000 - 20_000)) < 100  # the capture time in our clock
     assert m.estimator_type == mavlink.MAV_ESTIMATOR_TYPE_VISION
     assert m.frame_id == mavlink.MAV_FRAME_LOCAL_NED
     assert (m.x, m.y, m.z) == pytest.approx((1.0, -2.0, -1.5))
@@ -259,7 +268,7 @@ def test_pose_forwarded_as_vision_odometry_with_covariance(peer_link):
     while not peer.of_type("VISION_POSITION_ESTIMATE") and time.monotonic() < deadline:
         time.sleep(0.01)
     v = peer.of_type("VISION_POSITION_ESTIMATE")[0]
-    assert v.yaw == pytest.approx(0.4, abs=1e-5) and v.usec == 123_456_789
+    assert v.yaw == pytest.approx(0.4, abs=1e-5) and v.usec == m.time_usec  # the same clock
 
 
 def test_attitude_and_rate_targets_carry_thrust_and_mask(peer_link):
@@ -299,6 +308,32 @@ def test_batch_sends_several_messages_in_one_datagram(peer_link):
             break
     sock.close()
     assert [m.get_type() for m in msgs] == ["SET_ATTITUDE_TARGET", "ODOMETRY"]
+
+
+def test_messages_pymavlink_does_not_know_keep_their_sender_and_sequence(peer_link):
+    """PX4 sends ESC_INFO (290) and ESC_STATUS (291) at 10 Hz, ids pymavlink 2.4's common dialect
+    lacks: they share its sequence numbers, so dropped from the count they were 6 % "packet loss"
+    on a link that lost nothing (found against PX4 on our HIL backend)."""
+    peer, link = peer_link
+    time.sleep(0.3)
+    lost0 = link.seq_lost
+    with link.subscribe("*") as sub:
+        for _ in range(20):  # an unknown message between two known ones, from the same sender
+            seq = peer.mav.seq
+            peer.mav.seq = (seq + 1) % 256
+            payload = bytes(range(10))
+            frame = bytes([0xFD, len(payload), 0, 0, seq, 1, 1]) + (290).to_bytes(3, "little") + payload
+            peer.write(frame + b"\x00\x00")  # no CRC can be checked for an unknown id
+            peer.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0)
+        deadline = time.monotonic() + 2
+        unknown = []
+        while len(unknown) < 20 and time.monotonic() < deadline:
+            m = sub.get(0.1)
+            if m is not None and m.get_type() == "UNKNOWN_290":
+                unknown.append(m)
+    assert len(unknown) == 20
+    assert all(m.get_srcSystem() == 1 and m.get_srcComponent() == 1 for m in unknown)
+    assert link.seq_lost == lost0, (link.seq_lost, lost0)
 
 
 def test_sequence_gaps_count_as_loss(peer_link):

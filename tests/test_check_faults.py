@@ -33,6 +33,8 @@ FaultConfig = launch.FaultConfig
 CI_OVERLAY = """
 [link]
 connect_timeout_s = 3.0
+[ready]
+wait_s = 5.0
 [timesync]
 rtt_p99_warn_ms = 100.0
 rtt_p99_fail_ms = 250.0
@@ -49,11 +51,13 @@ loop_jitter_fail_ms = 50.0
 missed_fail_fraction = 0.5
 """
 DURATION_S = 2.0
+PREFLIGHT_S = 0.5  # the simulator's PX4-like boot, short: the check waits through it
 
 # fault -> (checks that must FAIL, checks that may also FAIL because the fault really
 # reaches them, with the reason)
 CASES = {
-    "pose_rate_20hz": (FaultConfig(pose_rate_hz=20.0), {"pose.rate"}, set()),
+    # 20 Hz where 100 Hz is configured: four of five promised samples never come
+    "pose_rate_20hz": (FaultConfig(pose_rate_hz=20.0), {"pose.rate", "pose.dropouts"}, set()),
     "pose_latency_200ms": (FaultConfig(pose_latency_ms=200.0), {"pose.age"}, set()),
     "pose_dropout_30pct": (FaultConfig(pose_dropout=0.3), {"pose.dropouts"},
                            {"pose.gaps"}),  # a run of dropped frames is a gap
@@ -68,10 +72,13 @@ CASES = {
                         {"params.COM_OF_LOSS_T"}, set()),
     "com_obl_rc_act_disarm": (FaultConfig(param_overrides={"COM_OBL_RC_ACT": 7}),
                               {"params.COM_OBL_RC_ACT"}, set()),
+    # no fused position: POSCTL cannot arm, so the vehicle never gets ready (exit 3), and the
+    # measurements taken anyway say why
     "ekf2_ev_ctrl_0": (FaultConfig(param_overrides={"EKF2_EV_CTRL": 0}),
-                       {"params.EKF2_EV_CTRL", "estimator.follows_pose"},
-                       # no fused position: the vehicle sends no LOCAL_POSITION_NED at all
-                       {"telemetry.LOCAL_POSITION_NED"}),
+                       {"params.EKF2_EV_CTRL", "vehicle.ready"},
+                       # the unfused estimate of a vehicle resting where its estimate began may
+                       # sit on the pose (as PX4 sends LOCAL_POSITION_NED from boot) or be absent
+                       {"telemetry.LOCAL_POSITION_NED", "estimator.follows_pose"}),
 }
 
 
@@ -83,7 +90,7 @@ def thresholds(tmp_path_factory):
 
 
 def run_against(faults, thresholds, arm_test=False, junk_to_pose_port=False):
-    with simulated_vehicle(speed=1.0, faults=faults) as sim:
+    with simulated_vehicle(speed=1.0, faults=faults, preflight_s=PREFLIGHT_S) as sim:
         stop = threading.Event()
         if junk_to_pose_port:
             threading.Thread(target=send_junk, args=(sim.config.pose_port, stop), daemon=True).start()
@@ -133,6 +140,8 @@ def test_the_clean_simulator_passes_every_check_including_the_arm_test_despite_j
     assert rejected and int(rejected.group(1)) + (int(other.group(1)) if other else 0) > 0
     assert result.exit_code == 0
     names = {c.name for c in result.checks}
+    ready = [c for c in result.checks if c.name == "vehicle.ready"][0]
+    assert ready.status is Status.PASS and ready.value.startswith("ready after")  # it booted
     assert {"link.heartbeat_rate", "timesync.rtt_p99", "pose.rate", "pose.forward_form",
             "estimator.follows_pose", "params.EKF2_EV_CTRL", "offboard.acceptance",
             "arm.arm_disarm", "compute.loop_jitter"} <= names
@@ -148,7 +157,7 @@ def test_each_fault_fails_its_own_check_and_nothing_unrelated(case, thresholds):
     got = failing(result)
     assert must <= got, describe(result)
     assert got <= must | may, describe(result)
-    assert result.exit_code == 1
+    assert result.exit_code == (3 if "vehicle.ready" in must else 1)
 
 
 @pytest.mark.timeout(60)

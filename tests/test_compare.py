@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from offboard.cli import main
-from offboard.compare import PaperLoop, make_wind_field, relay_on_plant, run_scenario
+from offboard.compare import PaperLoop, make_wind_field, relay_on_plant, run_scenario, scenario_loop
 from offboard.control import KINDS, ChannelController, make_channel_controller
 from offboard.control.channels import ALL_CHANNELS, channel_specs
 from offboard.control.gains import load_gains
@@ -101,13 +101,18 @@ def test_compare_command_writes_csv_and_figures(tmp_path, capsys):
     assert rc == 0
     with open(out / "metrics.csv") as fh:
         rows = list(csv.DictReader(fh))
-    assert list(rows[0].keys()) == ["scenario", "controller", "channel", "seed", "rmse", "so", "settling_s"]
-    assert len(rows) == 2 * 4 * 4
+    assert list(rows[0].keys()) == ["scenario", "controller", "channel", "seed", "rmse", "so", "settling_s", "tv",
+                                    "gamma_final", "tau_final_s", "kappa_final", "projections", "guard_violations",
+                                    "mean_abs_action"]
+    assert len(rows) == 2 * 5 * 4
+    assert all(r["guard_violations"] in ("0", "0.0") for r in rows if r["controller"] != "pid")
     assert {r["controller"] for r in rows} == set(KINDS)
-    for name in ("tracking_nominal", "controls_disturbed", "wind_disturbed", "membership"):
+    for name in ("tracking_nominal", "controls_disturbed", "wind_disturbed", "membership", "rmse_windows_nominal"):
         assert (out / f"{name}.png").stat().st_size > 10_000
     text = capsys.readouterr().out
     assert "Table II layout" in text and "Table III layout" in text
+    paired = (out / "paired.md").read_text()
+    assert "Wilcoxon" in paired and "hit channels" in paired and "| rad |" in paired
 
 
 def test_compare_sweep_and_bad_arguments(tmp_path, capsys):
@@ -127,3 +132,41 @@ def test_exact_fl_option_flies_and_bad_option_is_rejected():
     assert not r.diverged and abs(r.ref["z"][-1] - r.meas["z"][-1]) < 0.02
     with pytest.raises(ValueError, match="feedback linearisation"):
         PaperLoop(fl="approximate")
+
+
+def test_new_scenarios_fly_with_events_and_their_gains(tmp_path):
+    """payload / motor-fault carry their events into the run; mistuned flies its own gains file;
+    `--controllers` and `--stiffness` select the controllers and an ablation."""
+    r = run_scenario(load_scenario("motor-fault").with_duration(10.5), "fql-stiffness", seed=0)
+    assert [(pytest.approx(10.0, abs=1e-9), "rotor")] == [(t, e.kind) for t, e in r.events] and not r.diverged
+    mis = load_scenario("mistuned").with_duration(1.0)
+    r = run_scenario(mis, "sni")
+    assert r.gains["roll"][0, 0] == pytest.approx(load_gains(mis.gains_path)["roll"].sni.gamma)
+    assert r.gains["roll"][0, 0] != pytest.approx(load_gains()["roll"].sni.gamma)
+    out = tmp_path / "abl"
+    assert main(["compare", "--scenario", "nominal,payload", "--duration", "2", "--controllers", "sni,fql-stiffness",
+                 "--stiffness", "adapt_kappa=false", "--no-plots", "--out", str(out), "--processes", "1"]) == 0
+    with open(out / "metrics.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert {r["controller"] for r in rows} == {"sni", "fql-stiffness"}
+    k0 = load_gains()["z"].sni.kappa
+    assert all(float(r["kappa_final"]) == pytest.approx(k0, rel=1e-5) for r in rows if r["channel"] == "z")
+    assert main(["compare", "--scenario", "nominal", "--stiffness", "bogus=1", "--out", str(out)]) == 2
+
+
+def test_mistuned_heavy_plant_is_the_heavy_vehicle_and_the_controller_is_not_told():
+    """The run's true plant carries the scenario's vehicle (mass, inertia, rotor lag in the
+    integrator's parameters, hovering at its rotor speed); FL and mixer keep the paper's."""
+    from simulator import _dynamics as dyn
+    from simulator.params import PAPER_VEHICLE
+
+    heavy = load_scenario("mistuned-heavy")
+    loop = scenario_loop(heavy)
+    p = loop.plant._p
+    assert (p[dyn.P_M], p[dyn.P_IXX], p[dyn.P_IYY], p[dyn.P_IZZ], p[dyn.P_TAU]) == (0.845, 0.015, 0.015, 0.026, 0.04)
+    assert loop.plant.motor_lag
+    assert loop.rotor == pytest.approx([heavy.plant_vehicle.hover_rotor_speed_rad_s] * 4)
+    assert loop.nominal == PAPER_VEHICLE and loop.fl.params == PAPER_VEHICLE
+    assert scenario_loop(load_scenario("nominal")).plant._p[dyn.P_M] == PAPER_VEHICLE.mass_kg
+    r = run_scenario(heavy.with_duration(1.0), "sni")  # the nominal FL under-thrusts: it sinks
+    assert not r.diverged and r.meas["z"][-1] < 1.0 - 0.03

@@ -1,6 +1,6 @@
 """`fqlsni fly` end to end against the built-in simulator over real UDP (loopback, free
-ports): every controller flies `square` and `paper` (track phases shortened to 30 %) at
---speed 5, the highest speed factor the agent keeps up with on a loaded 2-core machine.
+ports): every controller flies `square` (full length) and `paper` (track phases shortened to
+30 %) at --speed 3.
 Metric ranges are the ones docs/agent.md documents."""
 
 from __future__ import annotations
@@ -28,23 +28,40 @@ RMSE_MAX = {
 FLY = [sys.executable, "-m", "offboard.cli", "fly"]
 
 
-@pytest.mark.timeout(90)
-@pytest.mark.parametrize("mission", ["square", "paper"])
-@pytest.mark.parametrize("controller", ["fql-sni", "fuzzy-sni", "sni", "pid"])
-def test_mission_flies_end_to_end(tmp_path, mission, controller, capsys):
-    rc = main(["fly", mission, "--controller", controller, "--speed", SPEED, "--track-scale", "0.3",
-               "--no-live", "--no-plots", "--log", str(tmp_path)])
-    out = capsys.readouterr().out
-    s = json.loads((tmp_path / "summary.json").read_text())
+def _fly(log_dir: Path, mission: str, controller: str, *extra: str) -> tuple[int, str]:
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["fly", mission, "--controller", controller, "--speed", SPEED, "--no-live", "--no-plots",
+                   "--log", str(log_dir), *extra])
+    return rc, buf.getvalue()
+
+
+# `square` at full length, one flight per controller shared by the two tests that read it
+_SQUARES: dict[str, tuple[Path, int, str]] = {}
+
+
+def _square(tmp_path_factory, controller: str) -> tuple[Path, int, str]:
+    if controller not in _SQUARES:
+        d = tmp_path_factory.mktemp(f"square-{controller}")
+        _SQUARES[controller] = (d, *_fly(d, "square", controller))
+    return _SQUARES[controller]
+
+
+def _check_flight(log_dir: Path, rc: int, out: str, mission: str, controller: str,
+                  bounds: dict | None = None) -> None:
+    s = json.loads((log_dir / "summary.json").read_text())
     assert rc == 0, out
     assert s["status"] == "completed" and s["controller"] == controller
     ev = [e["event"] for e in s["events"]]
     assert ev.index("armed") < ev.index("touchdown") < ev.index("disarmed")
-    for ch, bound in RMSE_MAX[mission].items():
+    for ch, bound in (bounds or RMSE_MAX[mission]).items():
         m = s["metrics"][ch]
         assert 0 <= m["rmse"] < bound, (ch, m)
         assert m["so"] >= 0
-    header = (tmp_path / "flight.csv").read_text().splitlines()[0].split(",")
+    header = (log_dir / "flight.csv").read_text().splitlines()[0].split(",")
     for c in ("x", "y", "z", "roll", "pitch", "yaw"):
         assert f"ref_{c}" in header and c in header
     assert s["counts"]["rows"] > 500
@@ -56,6 +73,42 @@ def test_mission_flies_end_to_end(tmp_path, mission, controller, capsys):
     assert "RMSE" in out and "wrote" in out
 
 
+@pytest.mark.timeout(90)
+@pytest.mark.parametrize("mission", ["square", "paper"])
+@pytest.mark.parametrize("controller", ["fql-sni", "fuzzy-sni", "sni", "pid"])
+def test_mission_flies_end_to_end(tmp_path, tmp_path_factory, mission, controller):
+    """`square` at full length (shared with the overshoot test), `paper` with its track phases at 30 %."""
+    if mission == "square":
+        log_dir, rc, out = _square(tmp_path_factory, controller)
+    else:
+        log_dir, (rc, out) = tmp_path, _fly(tmp_path, mission, controller, "--track-scale", "0.3")
+    _check_flight(log_dir, rc, out, mission, controller)
+
+
+@pytest.mark.timeout(90)
+@pytest.mark.parametrize("controller", ["pid", "sni"])
+def test_rates_setpoints_fly_square(tmp_path, controller):
+    """Body rates + thrust (our attitude channels on the vehicle's rate loop). The Z-N PID used to
+    oscillate here until the pose gate lost the track: its integral and the acceleration-bias
+    observer integrated the same error twice (the observer is now only for channels without one)."""
+    import csv
+
+    rc, out = _fly(tmp_path, "square", controller, "--setpoint", "rates", "--track-scale", "0.3")
+    # our attitude channels on the rate loop lag more than the vehicle's attitude loop, and at
+    # track scale 0.3 the 1 m legs are tilt-limited: x/y bound 0.09 m (measured on a quiet
+    # machine 0.040 m Z-N PID, 0.022 m sni; a loaded CI run measured 0.067 m for the PID)
+    _check_flight(tmp_path, rc, out, "square", controller, dict(RMSE_MAX["square"], x=0.09, y=0.09))
+    # the 30 % track ends mid-leg and the land phase stops the vehicle from ~1 m/s at the tilt
+    # limit (25 deg): without conditional integration (pid.py) the Z-N PID's integrators wound up
+    # there and it swung to 45 deg (0.79 rad); with it 0.39 rad, sni 0.28 rad
+    rows = list(csv.DictReader((tmp_path / "flight.csv").open()))
+    tilt = max(max(abs(float(r["roll"])), abs(float(r["pitch"]))) for r in rows)
+    assert tilt < 0.55, tilt
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["setpoint"] == "rates"
+    assert (s["accel_bias_ned_m_s2"]["updates"] == 0) == (controller == "pid"), s["accel_bias_ned_m_s2"]
+
+
 # square at full length (1 m minimum-jerk legs in 3 s): largest x/y overshoot of any leg, per
 # controller (docs/agent.md, "Reference feed-forward"). With the reference feed-forward the
 # legs are tuned to <= 5 % on the identified model (model 0.6-1 %, flights 0.1-0.2 %; Z-N PID
@@ -65,17 +118,16 @@ SQUARE_OVERSHOOT_MAX = {"fql-sni": 0.03, "fuzzy-sni": 0.03, "sni": 0.03, "pid": 
 
 @pytest.mark.timeout(90)
 @pytest.mark.parametrize("controller", ["fql-sni", "fuzzy-sni", "sni", "pid"])
-def test_square_position_overshoot_is_bounded(tmp_path, controller):
+def test_square_position_overshoot_is_bounded(tmp_path_factory, controller):
     import csv
 
     import numpy as np
 
     from offboard.metrics import move_overshoot
 
-    rc = main(["fly", "square", "--controller", controller, "--speed", SPEED, "--no-live", "--no-plots",
-               "--log", str(tmp_path)])
-    assert rc == 0
-    with open(tmp_path / "flight.csv", newline="") as fh:
+    log_dir, rc, out = _square(tmp_path_factory, controller)
+    assert rc == 0, out
+    with open(log_dir / "flight.csv", newline="") as fh:
         rows = [r for r in csv.DictReader(fh) if r["phase"] == "square"]
     worst = {}
     for ch in ("x", "y"):
@@ -176,12 +228,37 @@ def test_hover_thrust_adapts_to_a_heavier_vehicle(tmp_path):
 @pytest.mark.timeout(90)
 def test_vehicle_estimate_as_pose_source_flies_at_the_pose_rate(tmp_path):
     """`--pose vehicle` (PX4 SITL's case: no mocap): the vehicle's ODOMETRY is requested at
-    100 Hz, so periods are not flown on predictions (it used to come at its 30 Hz default)."""
+    100 Hz, so periods are not flown on predictions (it used to come at its 30 Hz default).
+    `--drag-per-s auto` as with --connect: a vehicle that is not PX4 SIH (no SIH airframe, no
+    SYS_HITL 2) flies with no drag term, and says so."""
     rc = main(["fly", "hover", "--pose", "vehicle", "--speed", SPEED, "--no-live", "--no-plots",
-               "--log", str(tmp_path)])
+               "--drag-per-s", "auto", "--log", str(tmp_path)])
     s = json.loads((tmp_path / "summary.json").read_text())
     assert rc == 0 and s["status"] == "completed", s["events"][-5:]
+    assert s["drag_per_s"] == {"value": 0.0, "known": False}
+    assert any(e["event"] == "param" and "not PX4 SIH" in e["detail"] for e in s["events"]), s["events"][:5]
     c = s["counts"]
     assert c["late_poses"] < 0.05 * c["periods"], c
     assert c["forwarded_poses"] == 0  # the vehicle's own estimate is not sent back to it
     assert s["metrics"]["z"]["rmse"] < 0.03 and s["metrics"]["x"]["rmse"] < 0.03, s["metrics"]
+
+
+@pytest.mark.timeout(40)
+def test_gains_file_option_flies_that_file_and_rejects_a_bad_one(tmp_path):
+    """`--gains FILE` (a gains.toml from `fqlsni tune --out`): a missing or broken file is bad input
+    (exit 2) before anything starts; a good one is what the cascade's channels are built from."""
+    p = subprocess.run(FLY + ["hover", "--gains", str(tmp_path / "none.toml"), "--no-live"],
+                       capture_output=True, text=True, timeout=30)
+    assert p.returncode == 2 and "gains error" in p.stdout and "none.toml" in p.stdout
+    from offboard.agent.cascade import Cascade, CascadeConfig
+    from offboard.control.gains import DEFAULT_GAINS_PATH
+
+    text = DEFAULT_GAINS_PATH.read_text()
+    mine = tmp_path / "mine.toml"
+    mine.write_text(text)
+    default = Cascade(CascadeConfig(controller="sni")).gains()
+    assert Cascade(CascadeConfig(controller="sni", gains_path=str(mine))).gains() == default
+    broken = tmp_path / "broken.toml"
+    broken.write_text(text.replace("[x.sni]", "[x_missing.sni]", 1))
+    with pytest.raises(ValueError):
+        Cascade(CascadeConfig(controller="sni", gains_path=str(broken)))

@@ -114,7 +114,8 @@ def test_agent_sigkill_ends_in_a_landing(tmp_path, how):
         assert rep["csv_loss_s"] is not None and 0.0 <= rep["csv_loss_s"] / speed <= CSV_LOSS_MAX_S, rep
     s = rep["summary"]
     assert s["status"] == "running" and s["live"] is True and s["phase"] == "flying", s  # not the stub
-    assert s["periods"] and s["periods"] > 100 and s["flight_s"] > 2.0, s
+    # summary.json is rewritten every second of wall time: at 3x it may be 3 s of flight old
+    assert s["periods"] and s["periods"] > 100 and s["flight_s"] > 3.6 - 1.0 * speed - 0.1, s
     if how == "offboard_loss_land":
         assert rep["param_change"] and "-> 4" in rep["param_change"]["detail"], rep
         assert rep["param_change"]["sender"] and rep["param_change"]["sender"][0] == 245, rep  # the agent
@@ -138,9 +139,11 @@ def test_unsafe_offboard_loss_action_refuses_to_arm(tmp_path):
     assert math.isnan(truth.arm_time())
 
 
-def test_allow_unsafe_offboard_loss_arms_and_a_kill_leaves_it_flying(tmp_path):
-    """The negative control: with Position as the offboard-loss action and no position without
-    the agent's poses, nothing lands the vehicle after the agent dies."""
+def test_allow_unsafe_offboard_loss_arms_and_a_kill_is_left_to_position_mode(tmp_path):
+    """The negative control: with Position as the offboard-loss action the agent arms only with
+    --allow-unsafe-offboard-loss, and after it dies nothing asks for AUTO.LAND: the vehicle is
+    left to POSCTL, which holds for a pilot on sticks. Without sticks PX4 SITL (and our
+    simulator, as PX4) lets it sink in POSCTL: measured on PX4 v1.15.4, docs/simulator.md."""
     truth, _, _, events = _kill_mid_flight(
         tmp_path, 3.0, {"COM_OBL_RC_ACT": 0}, ["--allow-unsafe-offboard-loss"], 3.6, 7.0)
     names = [e["event"] for e in events]
@@ -151,8 +154,7 @@ def test_allow_unsafe_offboard_loss_arms_and_a_kill_leaves_it_flying(tmp_path):
            "armed_at_end": truth.armed_at(t_end), "height_at_end_m": round(truth.height_at(t_end), 2),
            "auto_land": "AUTO.LAND" in modes, "agent_warned": "offboard_loss_unsafe" in names}
     rig.record("unsafe_offboard_loss_allowed_then_killed",
-               "arms with a warning; after the kill the vehicle is not landed by anyone", True, rep)
+               "arms with a warning; after the kill the vehicle is left to POSCTL, no AUTO.LAND", True, rep)
     assert "offboard_loss_unsafe" in names and "armed" in names, names
     assert fs is not None, truth.events
-    assert rep["watched_s"] >= 5.0, rep
-    assert rep["armed_at_end"] and rep["height_at_end_m"] > 0.3 and not rep["auto_land"], rep
+    assert modes[:1] == ["POSCTL"] and not rep["auto_land"], rep

@@ -84,3 +84,49 @@ def test_pid_integrator_is_clamped_and_nan_safe():
     outs = [c.update(-1.0, 0.01) for _ in range(30)]
     assert outs[-1] < 0.0
     assert c.update(math.nan, 0.01) == 0.0 and c.input_guard.nonfinite_events == 1
+
+
+def test_hold_integration_takes_back_only_integration_toward_the_limit():
+    """Conditional integration (pid.py): a downstream limit in the error's direction undoes the
+    period's integration; a limit the other way, or none, keeps it."""
+    g = PIDGains(kp=1.0, ki=10.0, kd=0.0)
+    c = PIDController(g, v_limit=100.0)
+    for _ in range(10):
+        c.update(1.0, 0.01)
+    i_free = c._i
+    c.update(1.0, 0.01)
+    c.hold_integration(+1.0)  # asked for more than it got: the positive error's integration is undone
+    assert c._i == pytest.approx(i_free)
+    c.update(1.0, 0.01)
+    c.hold_integration(-1.0)  # limited the other way: integration toward it is kept
+    assert c._i == pytest.approx(i_free + 0.01)
+    c.hold_integration(+1.0)  # the same period limited toward the error after all: undone
+    assert c._i == pytest.approx(i_free)
+    c.hold_integration(+1.0)  # idempotent: a second call in the same period changes nothing more
+    assert c._i == pytest.approx(i_free)
+    held = PIDController(g, v_limit=100.0)
+    for _ in range(200):  # a saturated downstream for 2 s: the held integrator does not wind up
+        held.update(1.0, 0.01)
+        held.hold_integration(+1.0)
+    assert held._i == 0.0
+
+
+def test_tyreus_luyben_row_and_the_rates_mode_choice():
+    """Tyreus-Luyben (kp = Ku/2.2, Ti = 2.2 Tu, Td = Tu/6.3) is a row of the table; on the
+    rates-mode channels `best` weighs both requirements and takes it (Z-N no-overshoot had the
+    larger margin but twice the step overshoot), on x/y/h it is not a candidate."""
+    from offboard.control.tuning import best_zn_rule, model_step_overshoot, pid_margins
+
+    g = zn_pid(10.0, 2.0, rule="tyreus-luyben")
+    assert g.kp == pytest.approx(10.0 / 2.2) and g.ki == pytest.approx(g.kp / 4.4)
+    assert g.kd == pytest.approx(g.kp * 2.0 / 6.3)
+    specs = channel_specs()
+    sp = specs["roll_rate_mode"]
+    t = tune_pid_linear(sp)
+    assert best_zn_rule(t.relay, t.k_v, sp) == "tyreus-luyben"
+    rows = {r: zn_pid(t.relay.ku, t.relay.tu_s, extra_kd=t.k_v, rule=r) for r in ("no-overshoot", "tyreus-luyben")}
+    pm = {r: pid_margins(g, sp).phase_margin_deg for r, g in rows.items()}
+    os_ = {r: model_step_overshoot(PIDController(g, v_limit=sp.v_limit), sp) for r, g in rows.items()}
+    assert pm["no-overshoot"] > pm["tyreus-luyben"] > 25.0  # by margin alone the other row would win
+    assert os_["tyreus-luyben"] < 0.6 * os_["no-overshoot"]
+    assert "tyreus-luyben" not in specs["x"].zn_candidates

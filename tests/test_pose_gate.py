@@ -63,6 +63,61 @@ def test_future_bound_scales_with_the_vehicle_clock_rate():
     assert g.check(Pose(t + 300_000, (0.0, 0.0, -1.0), Q0), w + 0.1, est.state) is None  # 0.3 s in 0.1 s wall
 
 
+def test_a_vehicle_clock_that_ran_ahead_does_not_lock_the_stream_out():
+    """A simulator at x3 that catches up 20 ms of wall lag runs 60 ms of its clock at once: from
+    then on every real pose is 60 ms ahead of the wall estimate. Judged by the wall estimate
+    alone they were all rejected for good (CI saw `--pose vehicle` end link_lost on 3045 of
+    them); the vehicle's own clock (its newest ATTITUDE stamp) lets them in."""
+    for vehicle_clock in (False, True):
+        g = PoseGate(rate=3.0)
+        est = StateEstimator()
+        t, w = _stream(g, est, 20)  # ends at stamp t, wall w, on the x3 pace... then the burst:
+        rejected = 0
+        for k in range(1, 50):  # every pose 60 ms ahead of the pace, the clock with it
+            tk, wk = t + 60_000 + 10_000 * k, w + 0.01 * k / 3.0
+            vnow = tk * 1e-6 if vehicle_clock else math.nan
+            p = Pose(tk, (0.0, 0.0, -1.0), Q0)
+            if g.check(p, wk, est.state, vehicle_now_s=vnow) is None:
+                est.update(p)
+            else:
+                rejected += 1
+        assert rejected == (0 if vehicle_clock else 49), (vehicle_clock, g.counts)
+    # a forged pose stays rejected: the vehicle's clock does not move with it
+    assert g.check(Pose(tk + 1_000_000_000, (0.0, 0.0, -1.0), Q0), wk + 0.003, est.state,
+                   vehicle_now_s=tk * 1e-6) == "time_future"
+
+
+def test_a_touchdown_that_stops_the_vehicle_dead_is_not_a_jump_near_the_ground():
+    """Descending at 1.7 m/s pitched 6 deg, the floor stops the vehicle in one step and levels it
+    (the built-in simulator's Z-N PID, rates setpoints). The track's extrapolation runs on below
+    the floor: far from the ground every later pose is rejected (the lock-out CI never saw);
+    near it the pose held still where the vehicle last was gets in."""
+    for near_ground in (False, True):
+        g = PoseGate()
+        est = StateEstimator()
+        t, w, z = 1_000_000, 100.0, -0.5
+        for k in range(30):  # the descent, pitching up at 5 rad/s over its last 0.1 s
+            pitch = max(0.0, 0.05 * (k - 20))
+            p = Pose(t, (0.0, 0.0, z), (math.cos(pitch / 2), 0.0, math.sin(pitch / 2), 0.0))
+            if g.check(p, w, est.state, near_ground=near_ground) is None:
+                est.update(p)
+            t, w, z = t + 10_000, w + 0.01, min(0.0, z + 0.017)
+        rejected = 0
+        for _ in range(60):  # on the floor, level, still
+            p = Pose(t, (0.0, 0.0, 0.0), Q0)
+            if g.check(p, w, est.state, near_ground=near_ground) is None:
+                est.update(p)
+            else:
+                rejected += 1
+            t, w = t + 10_000, w + 0.01
+        if near_ground:
+            assert rejected < 10 and g.consecutive_rejects == 0, g.counts
+        else:
+            assert g.consecutive_rejects > 50, g.counts  # the lock-out the rule is for
+    # a pose away from where the vehicle stopped is still a jump near the ground
+    assert g.check(Pose(t, (0.5, 0.0, 0.0), Q0), w, est.state, near_ground=True) == "position_jump"
+
+
 def test_backwards_and_duplicate_stamps():
     g = PoseGate()
     est = StateEstimator()

@@ -155,7 +155,8 @@ def test_a_clean_100hz_pose_stream_passes_every_pose_check():
 
 
 @pytest.mark.parametrize("kwargs, failing", [
-    (dict(rate_hz=20.0), {"pose.rate"}),
+    # 20 Hz where 100 Hz is promised: slow, and four of five promised samples never come
+    (dict(rate_hz=20.0), {"pose.rate", "pose.dropouts"}),
     (dict(age_ms=200.0), {"pose.age"}),
     (dict(drop=0.3), {"pose.dropouts"}),
 ])
@@ -164,13 +165,54 @@ def test_each_pose_fault_fails_its_own_check_only(kwargs, failing):
     assert {n for n, v in s.items() if v is Status.FAIL} == failing
 
 
-def test_dropouts_of_an_irregular_stream_are_unknown_not_failed():
+def px4_estimate_obs(drop_every=0):
+    """PX4 v1.15.4 SITL's pose: EKF2's 125 Hz estimate sampled at the promised 100 Hz, so the
+    stamps are the latest 8 ms tick at each 10 ms send: 8 or 16 ms apart."""
+    send = np.arange(0.0, 5.0, 0.01)
+    stamps = np.floor(send / 0.008 + 1e-9) * 0.008
+    keep = np.ones(send.size, bool)
+    if drop_every:
+        keep[drop_every::drop_every] = False
+    samples = [PoseSample(a + 0.003, c, (0.0, 0.0, -1.0), 3.0 + (a - c) * 1e3)
+               for a, c in zip(send[keep], stamps[keep])]
+    return PoseObservation("vehicle", "vehicle estimate", 0.0, 5.0, 1.0, samples, 0, 0.2, True,
+                           promised_rate_hz=100.0,
+                           promise="the vehicle's MESSAGE_INTERVAL for ODOMETRY: 10000 us")
+
+
+def test_px4s_8_and_16_ms_stamps_at_a_promised_100hz_are_not_dropouts():
+    c = {x.name: x for x in checks_pose.evaluate_pose(px4_estimate_obs(), TH.pose)}
+    assert c["pose.dropouts"].status is Status.PASS and c["pose.dropouts"].value == "0.0%"
+    assert c["pose.rate"].status is Status.PASS and "of the promised 100 Hz" in c["pose.rate"].detail
+    assert "MESSAGE_INTERVAL" in c["pose.rate"].detail
+    # the stamps' 8 ms grid is reported as what it is, not hidden and not called jitter
+    assert c["pose.jitter"].status is Status.PASS and c["pose.jitter"].value == "0.00 ms on a grid of 8 ms"
+    assert "quantised" in c["pose.jitter"].detail and "8.0..16.0 ms" in c["pose.jitter"].detail
+    assert "8 ms of sampling" in c["pose.age"].detail
+
+
+def test_lost_samples_of_a_px4_stream_are_counted_against_the_promised_period():
+    c = {x.name: x for x in checks_pose.evaluate_pose(px4_estimate_obs(drop_every=5), TH.pose)}
+    # one send in five lost: intervals of 16..24 ms; those over 18 ms are counted
+    assert c["pose.dropouts"].status is Status.FAIL
+    assert c["pose.rate"].status is Status.WARN and c["pose.rate"].value == "80.3 Hz"
+
+
+def test_an_irregular_stream_is_judged_against_its_promise():
     obs = pose_obs()
     times = np.sort(np.random.default_rng(3).uniform(0.0, 3.0, len(obs.samples)))
     for s, t in zip(obs.samples, times):
         s.capture_vehicle_s = float(t)
-    c = [x for x in checks_pose.evaluate_pose(obs, TH.pose) if x.name == "pose.dropouts"][0]
-    assert c.status is Status.WARN and "irregular" in c.detail
+    c = {x.name: x for x in checks_pose.evaluate_pose(obs, TH.pose)}
+    assert c["pose.dropouts"].status is Status.FAIL  # random arrivals leave long holes
+    assert c["pose.jitter"].status is Status.FAIL and "promised 10.00 ms" in c["pose.jitter"].detail
+
+
+def test_a_slower_promise_makes_a_slow_stream_whole():
+    obs = pose_obs(rate_hz=50.0)
+    obs.promised_rate_hz, obs.promise = 50.0, "configured"
+    c = by_name(checks_pose.evaluate_pose(obs, TH.pose))
+    assert c["pose.dropouts"] is Status.PASS and c["pose.rate"] is Status.WARN  # < 95 Hz
 
 
 def test_a_stream_that_stops_fails_the_gap_check():
@@ -281,6 +323,18 @@ def test_each_parameter_rule(change, name, status):
     got = params(**change)
     assert got[name] is status
     assert all(v is Status.PASS for k, v in got.items() if k != name)
+
+
+def test_without_vision_the_external_vision_parameters_are_not_applicable():
+    checks = checks_params.evaluate_params(dict(LAB, EKF2_HGT_REF=1), {}, TH.params, "vehicle")
+    c = {x.name: x for x in checks}
+    for name in ("params.EKF2_EV_CTRL", "params.EKF2_HGT_REF", "params.EKF2_EV_DELAY"):
+        assert c[name].status is Status.NA and "no vision is sent" in c[name].detail
+    assert c["params.EKF2_EV_CTRL"].value == "15 (hpos+vpos+vel+yaw)"  # what was read, not PASS
+    assert c["params.EKF2_HGT_REF"].value == "1 GPS"
+    assert c["params.COM_OF_LOSS_T"].status is Status.PASS  # the failsafes still apply
+    assert checks_params.evaluate_params(dict(LAB, EKF2_HGT_REF=1), {}, TH.params)[4].status \
+        is Status.WARN  # with motion capture the same height reference is judged
 
 
 def test_an_unreadable_parameter_fails_with_the_reason():

@@ -4,7 +4,7 @@ import io
 import json
 
 from offboard.readiness.report import print_report, to_json, write_json
-from offboard.readiness.result import Check, Status, exit_code, worst
+from offboard.readiness.result import Check, Status, exit_code, not_applicable, worst
 
 CHECKS = [Check("pose.rate", Status.PASS, "99.9 Hz", ">= 95 Hz PASS, < 30 Hz FAIL", "1000 poses"),
           Check("params.COM_OBL_RC_ACT", Status.WARN, "0 Position", "Land/Hold PASS", "manual"),
@@ -17,7 +17,7 @@ def assert_schema(data):
     assert isinstance(data, list) and data
     for item in data:
         assert set(item) == SCHEMA_KEYS
-        assert item["status"] in ("PASS", "WARN", "FAIL")
+        assert item["status"] in ("PASS", "WARN", "FAIL", "N/A")
         assert all(isinstance(item[k], str) for k in SCHEMA_KEYS)
         assert item["name"]
 
@@ -47,3 +47,18 @@ def test_exit_code_and_worst_status():
     assert exit_code(CHECKS[:2]) == 0
     assert worst(c.status for c in CHECKS[:2]) is Status.WARN
     assert worst([]) is Status.PASS
+
+
+def test_not_applicable_is_its_own_status_counted_apart_and_never_fails():
+    na = not_applicable("estimator.follows_pose", "nothing forwarded", "--pose vehicle: no vision")
+    checks = CHECKS[:2] + [na]
+    assert exit_code(checks) == 0 and worst(checks_status(checks)) is Status.WARN
+    assert worst([Status.NA]) is Status.NA
+    out = io.StringIO()
+    print_report(checks, file=out, width=200)
+    assert "1 PASS 1 WARN 0 FAIL 1 N/A" in out.getvalue()
+    assert json.loads(to_json([na]))[0]["status"] == "N/A"
+
+
+def checks_status(checks):
+    return [c.status for c in checks]

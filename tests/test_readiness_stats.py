@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from offboard.readiness.stats import (max_gap_s, percentile, sequence_loss, stream_stats,
-                                      tracking_error_m)
+from offboard.readiness.stats import (deviation_p99_ms, max_gap_s, percentile, promised_loss,
+                                      sequence_loss, stream_stats, tracking_error_m)
 
 
 def ticks(rate_hz, n, t0=0.0):
@@ -123,3 +123,25 @@ def test_tracking_error_interpolates_the_reference_and_ignores_outside_samples()
 def test_percentile_of_nothing_is_nan():
     assert math.isnan(percentile([], 50))
     assert percentile([1.0, 2.0, 3.0, float("nan")], 50) == pytest.approx(2.0)
+
+
+def test_promised_loss_counts_missing_samples_against_the_promised_period():
+    t = np.delete(ticks(100.0, 1000), [100, 200, 201, 300, 301, 302])  # holes of 1, 2, 3
+    loss = promised_loss(t, 0.01, 1.8)
+    assert (loss.holes, loss.missing) == (3, 6)
+    assert loss.fraction == pytest.approx(6 / 1000)
+
+
+def test_stamps_on_a_finer_clock_are_not_losses():
+    # PX4: a 125 Hz (8 ms) estimate sampled every 10 ms -> stamps 8 or 16 ms apart
+    stamps = np.floor(np.arange(0.0, 10.0, 0.01) / 0.008 + 1e-9) * 0.008
+    assert promised_loss(stamps, 0.01, 1.8).missing == 0
+    st = stream_stats(stamps)
+    assert st.nominal_period_s == pytest.approx(0.008)  # the stamps' own grid, not the promise
+    assert (st.period_p1_ms, st.period_p99_ms) == (pytest.approx(8.0), pytest.approx(16.0))
+
+
+def test_deviation_from_a_given_period():
+    assert deviation_p99_ms(ticks(100.0, 500), 0.01) == pytest.approx(0.0, abs=1e-6)
+    assert deviation_p99_ms([0.0, 0.013, 0.020, 0.037], 0.01) == pytest.approx(3.0, rel=0.05)
+    assert np.isnan(deviation_p99_ms([1.0], 0.01))

@@ -16,6 +16,8 @@ def test_the_packaged_file_holds_every_threshold_with_the_documented_numbers():
     assert th.params.obl_rc_act_pass == [4, 5]
     assert th.params.ev_ctrl_required_bits == 3
     assert th.telemetry.rates_hz["ATTITUDE_QUATERNION"] == 50.0
+    assert th.pose.dropout_gap_periods == 1.8  # PX4's 8/16 ms stamps at 100 Hz stay whole
+    assert th.ready.wait_s == 90.0  # PX4 v1.15.4 SIH is ready ~36 s after boot
 
 
 def test_every_key_of_the_packaged_file_carries_a_comment_above_it():
@@ -45,6 +47,9 @@ def test_an_overlay_changes_only_its_keys(tmp_path):
     ("[link]\nmavlink1 = 'maybe'\n", ["mavlink1", "fail, warn"]),
     ("[telemetry]\nrates_hz = { ATTITUDE = 0 }\n", ["rates_hz.ATTITUDE", "> 0"]),
     ("[offboard]\nsetpoint_rate_hz = 1\n", ["setpoint_rate_hz", "more than 2 Hz"]),
+    ("[pose]\ndropout_gap_periods = 0.5\n", ["dropout_gap_periods", ">= 1"]),
+    ("[pose]\nrate_warn_ratio = 1.5\n", ["rate_warn_ratio", "(0, 1]"]),
+    ("[ready]\npoll_s = 0\n", ["[ready] poll_s", "(0, 5]"]),
     ("[pose\nage = 1\n", ["not valid TOML"]),
 ])
 def test_a_broken_file_names_the_file_the_key_and_the_problem(tmp_path, text, words):

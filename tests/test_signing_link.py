@@ -20,6 +20,7 @@ from sitl_bridge.mocap import ForwardConfig, Pose
 from sitl_bridge.provisioning import provision
 from sitl_bridge.signing import (SetupSigningResult, SigningConfig, SigningState, generate_key, load_key,
                                  timestamp_10us, write_key)
+from sitl_bridge.timesync import TimeSyncEstimator
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -56,6 +57,8 @@ def test_hand_packed_frames_are_signed_byte_identically_to_pymavlink(bound):
     class L:
         def __init__(self, mav):
             self.mav = mav
+            self.timesync = TimeSyncEstimator()  # the vehicle's clock = ours: stamps go out as given
+            self.timesync.add_exchange(1_000_000, 2_000_000, 3_000_000)
 
         def send(self, msg):
             self.mav.send(msg)

@@ -82,7 +82,9 @@ def test_takeoff_climbs_to_mis_takeoff_alt_then_loiters(alt_m):
     assert v.firmware.nav == LOITER
     assert -v.quad._x[2] == pytest.approx(alt_m, abs=0.2)
     assert v.firmware.land(v.clock.now_s, v.estimator.est) == 0
-    steps(v, 4.0 + alt_m / 0.7)
+    # descent at MPC_LAND_SPEED, then on the ground the thrust winds down to PX4's land
+    # detector thresholds, LNDMC_TRIG_TIME (1 s), COM_DISARM_LAND (2 s): ~5 s from touchdown
+    steps(v, 7.0 + alt_m / 0.7)
     assert not v.firmware.armed and v.quad.on_ground
     v.close()
 

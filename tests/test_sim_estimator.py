@@ -83,6 +83,22 @@ def test_position_goes_invalid_after_ekf2_noaid_tout_without_vision():
     assert not est.est.xy_valid
 
 
+def test_when_vision_stops_the_barometer_keeps_the_height_valid_and_following():
+    est = Estimator(store(EKF2_NOAID_TOUT=1_000_000), seed=6)  # vision height (EKF2_HGT_REF 3)
+    t0, _ = fly(est, 2.0, vel=(0.0, 0.0, 0.0))
+    assert est.est.position_valid
+    # vision stops while the vehicle descends at 0.5 m/s: EKF2 fuses the barometer (EKF2_BARO_CTRL 1)
+    n, pos = int(3.0 / DT), -1.0
+    for k in range(n):
+        t = t0 + (k + 1) * DT
+        pos += 0.5 * DT
+        est.update(t, DT, (0.0, 0.0, pos), (0.0, 0.0, 0.5), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                   (0.0, 0.0, 0.0), False)
+    e = est.est
+    assert e.z_valid and not e.xy_valid  # the horizontal position expired after EKF2_NOAID_TOUT
+    assert abs(e.pos_ned_m[2] - pos) < 0.1 and abs(e.vel_ned_m_s[2] - 0.5) < 0.1  # height and its rate
+
+
 def test_bad_vision_samples_are_counted_not_fused():
     est = Estimator(store(EKF2_EV_QMIN=50), seed=6)
     fly(est, 1.2, vision=False)

@@ -13,6 +13,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
+from sim_rig import TEST_PREFLIGHT_S  # noqa: E402
 from simulator.launch import FaultConfig, SimConfig, free_udp_port, start_simulator  # noqa: E402
 
 pytestmark = pytest.mark.timeout(90)
@@ -20,7 +21,7 @@ pytestmark = pytest.mark.timeout(90)
 
 def _cfg(faults: FaultConfig, **kw) -> SimConfig:
     base = dict(offboard_port=free_udp_port(), vehicle_port=free_udp_port(), gcs_port=0, pose_port=0,
-                faults=faults)
+                faults=faults, preflight_s=TEST_PREFLIGHT_S)
     base.update(kw)
     return SimConfig(**base)
 

@@ -6,9 +6,10 @@ import math
 
 import pytest
 
+from simulator.boot import BootModel
 from simulator.estimator import Estimate
 from simulator.firmware import (ACCEPTED, DENIED, LAND, LOITER, OFFBOARD, POSCTL, TEMPORARILY_REJECTED,
-                                AttitudeSetpoint, Firmware, PositionSetpoint)
+                                AttitudeSetpoint, Firmware, LandedState, PositionSetpoint)
 from simulator.px4_params import ParamStore, build_specs
 from sitl_bridge.px4_modes import MainMode
 
@@ -146,24 +147,86 @@ def test_position_setpoints_need_a_valid_position_for_offboard():
     assert fw.set_mode(5.1, est(), OFFBOARD) == ACCEPTED
 
 
-def test_disarm_in_the_air_needs_force_and_landing_disarms_automatically():
+def test_thrust_above_the_minimum_is_a_take_off_and_disarm_then_needs_force():
+    fw, e = armed_in_offboard()  # thrust 0.3 from the first setpoint: PX4 says "Takeoff detected"
+    assert fw.took_off and not fw.landed and fw.landed_state == LandedState.IN_AIR
+    assert any(t == "Takeoff detected\t" for _, t in fw.outbox)
+    assert fw.arm(6.0, e, False) == TEMPORARILY_REJECTED and fw.armed
+    assert fw.outbox[-1] == (2, "Disarming denied: not landed\t")
+    assert fw.arm(6.0, e, False, forced=True) == ACCEPTED and not fw.armed
+
+
+def _stream(fw, e, t0, t1, thrust, dt=0.004):
+    t = t0
+    while t < t1:
+        fw.on_attitude_setpoint(sp(t, thrust))
+        fw.update(t, e, dt)
+        t += dt
+    return t
+
+
+def test_landing_is_declared_lndmc_trig_time_after_the_thrust_drops_then_auto_disarm():
+    fw, e = armed_in_offboard(LNDMC_TRIG_TIME=1.0, COM_DISARM_LAND=2.0)
+    t = _stream(fw, e, 6.0, 6.95, 0.0)  # on the ground, idle thrust: the three stages take 1 s
+    assert not fw.landed
+    t = _stream(fw, e, t, 7.05, 0.0)
+    assert fw.landed and fw.landed_state == LandedState.ON_GROUND
+    assert any(txt == "Landing detected\t" for _, txt in fw.outbox)
+    t = _stream(fw, e, t, 8.95, 0.0)
+    assert fw.armed  # COM_DISARM_LAND not over yet
+    _stream(fw, e, t, 9.1, 0.0)
+    assert not fw.armed and fw.outbox[-1][1] == "Disarmed by landing\t"
+
+
+def test_no_landing_while_thrust_stays_above_the_minimum_or_the_vehicle_moves():
+    fw, e = armed_in_offboard()
+    _stream(fw, e, 6.0, 9.0, 0.2)  # 0.2 > MPC_MANTHR_MIN + 0.01: PX4 is not landed
+    assert not fw.landed
+    moving = est()
+    moving.vel_ned_m_s = (0.0, 0.0, 0.5)  # sinking at 0.5 m/s > LNDMC_Z_VEL_MAX
+    _stream(fw, moving, 9.0, 12.0, 0.0)
+    assert not fw.landed and fw.armed
+
+
+def test_auto_land_cuts_thrust_on_ground_contact_and_disarms():
     fw, e = make(), est()
     fw.set_mode(5.0, e, LOITER)
     fw.arm(5.0, e, True)
-    air = est(on_ground=False)
-    run(fw, air, 5.0, 6.0)
-    assert fw.took_off and not fw.landed
-    assert fw.arm(6.0, air, False) == TEMPORARILY_REJECTED and fw.armed
-    assert fw.land(6.0, air) == ACCEPTED and fw.nav == LAND
-    run(fw, est(on_ground=True), 6.0, 6.0 + 0.3 + 1.9)
-    assert fw.armed  # COM_DISARM_LAND = 2 s not yet over
-    run(fw, est(on_ground=True), 8.2, 8.5)
-    assert not fw.armed
-    fw2 = make()
-    fw2.set_mode(5.0, e, LOITER)
-    fw2.arm(5.0, e, True)
-    run(fw2, air, 5.0, 5.5)
-    assert fw2.arm(5.5, air, False, forced=True) == ACCEPTED and not fw2.armed
+    air = est(z=True)
+    air.pos_ned_m = (0.0, 0.0, -3.0)
+    fw.on_attitude_setpoint(sp(5.0, 0.5))
+    fw.set_mode(5.0, air, OFFBOARD)
+    _stream(fw, air, 5.0, 6.0, 0.5)  # flying (attitude setpoints skip PX4's takeoff ramp)
+    assert not fw.landed
+    assert fw.land(6.0, air) == ACCEPTED
+    fw.update(6.0, air, 0.004)
+    assert fw.landed_state == LandedState.LANDING
+    run(fw, est(), 6.004, 12.0)  # on the ground, not moving: the descent's thrust winds down
+    assert not fw.armed and fw.outbox[-1][1] == "Disarmed by landing\t"
+
+
+def test_position_modes_keep_idle_thrust_on_the_ground_until_asked_to_climb():
+    fw, e = make(COM_SPOOLUP_TIME=1.0, MPC_TKO_RAMP_T=3.0), est()
+    fw.set_mode(5.0, e, LOITER)
+    fw.arm(5.0, e, True)
+    assert fw.update(5.5, e, 0.004).kind == "idle"  # hold on the ground: stays landed
+    run(fw, e, 5.5, 8.0)
+    assert fw.landed and fw.update(8.0, e, 0.004).kind == "idle"
+    assert fw.takeoff(8.0, e, float("nan")) == ACCEPTED
+    d1 = fw.update(8.1, e, 0.004)
+    run(fw, e, 8.1, 9.6)
+    d2 = fw.update(9.6, e, 0.004)
+    assert d1.kind == d2.kind == "attitude" and 0.0 < d1.thrust < d2.thrust  # the takeoff ramp
+    assert not fw.landed and fw.landed_state == LandedState.TAKEOFF
+
+
+def test_preflight_refuses_arming_with_px4s_health_text_then_accepts():
+    store = ParamStore(build_specs(0.454))
+    fw, e = Firmware(store, boot=BootModel(preflight_s=3.0)), est(t=2.9)
+    fw.set_mode(1.0, e, LOITER)
+    assert fw.arming_failure(2.9, e) and fw.arm(2.9, e, True) == TEMPORARILY_REJECTED
+    assert fw.outbox[-1] == (2, "Arming denied: Resolve system health failures first\t")
+    assert fw.arming_failure(3.0, e) == "" and fw.arm(3.0, e, True) == ACCEPTED
 
 
 def test_auto_preflight_disarm_follows_com_disarm_prflt():

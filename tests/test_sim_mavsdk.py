@@ -10,6 +10,7 @@ import time
 
 import pytest
 
+from sim_rig import TEST_PREFLIGHT_S
 from simulator.launch import SimConfig, free_udp_port, start_simulator
 
 mavsdk = pytest.importorskip("mavsdk.asyncio")
@@ -32,7 +33,7 @@ async def _until(predicate, wall_s: float, period_s: float = 0.05) -> bool:
 
 async def test_mavsdk_discovers_arms_flies_offboard_attitude_and_lands():
     cfg = SimConfig(speed=2.0, offboard_port=free_udp_port(), vehicle_port=free_udp_port(), gcs_port=0,
-                    pose_port=0, own_position=True)
+                    pose_port=0, own_position=True, preflight_s=TEST_PREFLIGHT_S)
     with start_simulator(cfg) as sim:
         conf = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         async with Mavsdk(conf) as drone:
@@ -41,10 +42,10 @@ async def test_mavsdk_discovers_arms_flies_offboard_attitude_and_lands():
             assert system is not None, "MAVSDK did not discover the vehicle"
             tel, action, offboard = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
 
-            async def has_position():
+            async def ready():  # as on PX4: wait for the pre-arm checks (SYS_STATUS PREARM_CHECK)
                 h = await tel.health()
-                return h.is_local_position_ok and h.is_home_position_ok
-            assert await _until(has_position, 20.0), "health never reported a position"
+                return h.is_local_position_ok and h.is_home_position_ok and h.is_armable
+            assert await _until(ready, 20.0), "health never reported a position and armable"
             att = await tel.attitude_euler()
             assert abs(att.roll_deg) < 5 and abs(att.pitch_deg) < 5
             assert not await tel.armed()

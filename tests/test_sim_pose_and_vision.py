@@ -14,6 +14,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
+from sim_rig import TEST_PREFLIGHT_S  # noqa: E402
 from simulator.launch import FaultConfig, SimConfig, free_udp_port, start_simulator  # noqa: E402
 
 pytestmark = pytest.mark.timeout(90)
@@ -21,7 +22,7 @@ pytestmark = pytest.mark.timeout(90)
 
 def _cfg(**kw) -> SimConfig:
     base = dict(offboard_port=free_udp_port(), vehicle_port=free_udp_port(), gcs_port=0,
-                pose_port=free_udp_port())
+                pose_port=free_udp_port(), preflight_s=TEST_PREFLIGHT_S)
     base.update(kw)
     return SimConfig(**base)
 
@@ -112,8 +113,24 @@ def test_pose_latency_and_dropouts_are_as_configured():
     assert lost == pytest.approx(dropout, abs=0.08)
 
 
+OFFSET_X_M = 1.0  # forwarded poses are moved by this: a fused pose moves the estimate, an unfused one not
+
+
+class _Shifted:
+    """A mocap frame OFFSET_X_M further north (the vehicle sits at the origin)."""
+
+    def __init__(self, m) -> None:
+        self.time_usec, self.q, self.x, self.y, self.z = m.time_usec, m.q, m.x + OFFSET_X_M, m.y, m.z
+
+
+def _fused(lpos) -> bool:
+    """Whether the vehicle's LOCAL_POSITION_NED (sent from boot, fused or not) took the pose."""
+    return bool(lpos) and abs(lpos[-1].x - OFFSET_X_M) < 0.05
+
+
 def _forwarding_run(cfg: SimConfig, forward, wall_s: float = 3.0, params: dict | None = None):
-    """Forward mocap frames with forward(link, msg); return (LOCAL_POSITION_NED list, texts, frames)."""
+    """Forward mocap frames (shifted, _Shifted) with forward(link, msg) as a ground station
+    (which hears STATUSTEXT); return (LOCAL_POSITION_NED list, texts, frames)."""
     rx = PoseReceiver(cfg.pose_port)
     lpos, texts = [], []
     try:
@@ -121,9 +138,13 @@ def _forwarding_run(cfg: SimConfig, forward, wall_s: float = 3.0, params: dict |
             link = mavutil.mavlink_connection(f"udpin:127.0.0.1:{cfg.offboard_port}", source_system=245,
                                               source_component=190)
             link.wait_heartbeat(timeout=10)
+            last_hb = [0.0]
 
             def on_frame(m):
-                forward(link, m)
+                if time.monotonic() - last_hb[0] > 0.5:
+                    last_hb[0] = time.monotonic()
+                    link.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                forward(link, _Shifted(m))
                 while (r := link.recv_match(blocking=False)) is not None:
                     if r.get_type() == "LOCAL_POSITION_NED":
                         lpos.append(r)
@@ -157,16 +178,16 @@ def test_vision_position_estimate_is_fused_into_local_position():
     lpos, _, frames = _forwarding_run(_cfg(speed=2.0), _as_vision)
     assert len(lpos) > 20, "vehicle never reported a local position"
     last = lpos[-1]
-    assert abs(last.x - frames[-1].x) < 0.02 and abs(last.z - frames[-1].z) < 0.02
+    assert abs(last.x - (frames[-1].x + OFFSET_X_M)) < 0.02 and abs(last.z - frames[-1].z) < 0.02
 
 
 def test_odometry_vision_is_fused_but_mocap_is_received_and_not_fused():
     lpos, _, _ = _forwarding_run(_cfg(speed=2.0), _as_odometry(M.MAV_ESTIMATOR_TYPE_VISION,
                                                                 M.MAV_FRAME_LOCAL_NED))
-    assert len(lpos) > 20
+    assert len(lpos) > 20 and _fused(lpos)
     lpos, texts, frames = _forwarding_run(_cfg(speed=2.0), _as_odometry(M.MAV_ESTIMATOR_TYPE_MOCAP,
                                                                          M.MAV_FRAME_LOCAL_NED))
-    assert frames and not lpos
+    assert frames and lpos and not _fused(lpos)
     assert sum("not fused" in t for t in texts) == 1
 
 
@@ -174,17 +195,17 @@ def test_att_pos_mocap_forwarded_as_is_is_not_fused_and_said_once():
     def raw(link, m):
         link.mav.att_pos_mocap_send(m.time_usec, list(m.q), m.x, m.y, m.z)
     lpos, texts, frames = _forwarding_run(_cfg(speed=2.0), raw)
-    assert frames and not lpos
+    assert frames and lpos and not _fused(lpos)
     assert sum("not fused" in t for t in texts) == 1
 
 
 def test_ekf2_ev_ctrl_zero_disables_vision_fusion():
     cfg = _cfg(speed=2.0, faults=FaultConfig(param_overrides={"EKF2_EV_CTRL": 0}))
     lpos, _, frames = _forwarding_run(cfg, _as_vision)
-    assert frames and not lpos
+    assert frames and lpos and not _fused(lpos)
 
 
-def test_without_pose_or_own_position_there_is_no_local_position_and_arming_in_position_mode_fails():
+def test_without_pose_or_own_position_the_position_is_invalid_and_arming_in_position_mode_fails():
     cfg = _cfg(speed=4.0, pose_port=0)
     with start_simulator(cfg):
         link = mavutil.mavlink_connection(f"udpin:127.0.0.1:{cfg.offboard_port}", source_system=245,
@@ -196,7 +217,9 @@ def test_without_pose_or_own_position_there_is_no_local_position_and_arming_in_p
             m = link.recv_match(blocking=True, timeout=0.1)
             if m is not None:
                 got[m.get_type()] = m
-        assert "ATTITUDE" in got and "LOCAL_POSITION_NED" not in got
+        # LOCAL_POSITION_NED goes out anyway (as PX4's EKF2); no global position, not ready to arm
+        assert "ATTITUDE" in got and "LOCAL_POSITION_NED" in got and "GLOBAL_POSITION_INT" not in got
+        assert got["HEARTBEAT"].system_status == M.MAV_STATE_UNINIT
         ss = got["SYS_STATUS"]
         assert ss.onboard_control_sensors_present & M.MAV_SYS_STATUS_SENSOR_VISION_POSITION
         assert not ss.onboard_control_sensors_health & M.MAV_SYS_STATUS_SENSOR_VISION_POSITION

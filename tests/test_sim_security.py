@@ -18,6 +18,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
+from sim_rig import TEST_PREFLIGHT_S  # noqa: E402
 from sim_wire import WireClient  # noqa: E402  (tests/sim_wire.py)
 from simulator.launch import FaultConfig, SimConfig, free_udp_port, start_simulator  # noqa: E402
 from simulator.truth_log import read_events, read_truth  # noqa: E402
@@ -31,17 +32,19 @@ ARM, DISARM_FORCE = M.MAV_CMD_COMPONENT_ARM_DISARM, 21196.0
 
 def _cfg(**kw) -> SimConfig:
     base = dict(speed=SPEED, offboard_port=free_udp_port(), vehicle_port=free_udp_port(), gcs_port=0,
-                pose_port=0, own_position=True,
+                pose_port=0, own_position=True, preflight_s=TEST_PREFLIGHT_S,
                 faults=FaultConfig(param_overrides={"COM_DISARM_PRFLT": 0.0}))  # stay armed on the ground
     base.update(kw)
     return SimConfig(**base)
 
 
 def _ready(c: WireClient) -> None:
-    """Speak first (the link pins us), wait for a valid position (arming in POSCTL/ALTCTL)."""
-    c.send(c.heartbeat_msg())
-    assert c.wait_vehicle_time(1.5), "no telemetry from the vehicle"
-    assert c.wait("LOCAL_POSITION_NED", wall_s=10.0) is not None
+    """Speak first as a ground station (the link pins us; a GCS hears STATUSTEXT), wait until
+    the vehicle is ready to arm (HEARTBEAT STANDBY: preflight over, valid position)."""
+    c.keepalive_type = M.MAV_TYPE_GCS
+    c.send(c.heartbeat_msg(M.MAV_TYPE_GCS))
+    assert c.wait_vehicle_time(0.5), "no telemetry from the vehicle"
+    assert c.wait("HEARTBEAT", lambda h: h.system_status == M.MAV_STATE_STANDBY, wall_s=10.0) is not None
 
 
 def _texts(c: WireClient, since: int = 0) -> list[str]:
@@ -266,6 +269,7 @@ def test_setup_signing_provisions_rotates_and_disables_the_key_as_px4(tmp_path):
         assert c.set_mode("ALTCTL") is None  # key1 is no longer the key
         c.close()
         c2 = WireClient(sim.vehicle_address, cfg.offboard_port, signing=SigningState(SigningConfig(key2, link_id=4)))
+        c2.keepalive_type = M.MAV_TYPE_GCS  # hears STATUSTEXT
         assert c2.set_mode("ALTCTL") == M.MAV_RESULT_ACCEPTED
         # disable: a signed all-zero key
         n1 = len(c2.received)
@@ -301,6 +305,8 @@ def test_a_command_flood_is_obeyed_but_the_log_does_not_amplify_it():
     v = vehicle(offboard_port=port)
     steps(v, 0.1)
     mav = M.MAVLink(None, 99, 1)
+    gcs = mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(mav)
+    v.receive_datagram(gcs, ("127.0.0.1", port), v.links[0])  # a ground station hears STATUSTEXT
     parser = M.MAVLink(None)
     got = {"COMMAND_ACK": 0, "STATUSTEXT": 0}
 

@@ -12,7 +12,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
-from sim_rig import steps, vehicle  # noqa: E402  (tests/sim_rig.py)
+from sim_rig import TEST_PREFLIGHT_S, steps, vehicle  # noqa: E402  (tests/sim_rig.py)
 from sim_wire import WireClient  # noqa: E402  (tests/sim_wire.py)
 from simulator.launch import FaultConfig, SimConfig, free_udp_port, start_simulator  # noqa: E402
 from simulator.truth_log import HEADER, read_events, read_truth  # noqa: E402
@@ -24,7 +24,7 @@ SPEED = 4.0
 def test_truth_log_is_written_while_flying_and_tells_the_true_state(tmp_path):
     truth = str(tmp_path / "truth.csv")
     cfg = SimConfig(speed=SPEED, offboard_port=free_udp_port(), vehicle_port=free_udp_port(), gcs_port=0,
-                    pose_port=0, own_position=True, truth_log=truth,
+                    pose_port=0, own_position=True, truth_log=truth, preflight_s=TEST_PREFLIGHT_S,
                     faults=FaultConfig(param_overrides={"COM_DISARM_PRFLT": 0.0}))
     with start_simulator(cfg) as sim:
         c = WireClient(sim.vehicle_address, cfg.offboard_port, sysid=245, compid=190)

@@ -58,6 +58,9 @@ def _sample(t, **kw):
     ("attitude_not_following", dict(quat_target_prev_wxyz=(math.cos(0.2), math.sin(0.2), 0, 0)), Authority().att_err_s),
     ("ground_contact", dict(h_m=0.0), Authority().ground_s),
     ("tracking_error", dict(pos_err_m=1.5), Authority().track_err_s),
+    # as PX4 reports it (the case of a vehicle sitting on the ground with its estimate at 1 m)
+    ("ground_contact", dict(vehicle_on_ground=True), Authority().ground_s),
+    ("attitude_not_following", dict(vehicle_att_err_rad=math.radians(24)), Authority().att_err_s),
 ])
 def test_each_monitor_trips_after_its_duration_and_only_then(name, bad, dur):
     m = AuthorityMonitor(Authority(), Limits())
@@ -81,10 +84,33 @@ def test_an_interruption_restarts_the_run_and_zero_disables():
     assert all(off.update(_sample(0.01 * k, thrust_norm=0.9)) is None for k in range(1000))
 
 
+def test_vehicle_reports_name_themselves_in_the_detail():
+    m = AuthorityMonitor(Authority(), Limits())
+    for k in range(200):
+        m.update(_sample(0.01 * k, vehicle_on_ground=True))
+    assert m.tripped == "ground_contact" and "the vehicle reports landed" in m.detail
+    m = AuthorityMonitor(Authority(), Limits())
+    for k in range(200):
+        m.update(_sample(0.01 * k, vehicle_att_err_rad=math.radians(24)))
+    assert m.tripped == "attitude_not_following" and "vehicle's attitude 24.0 deg" in m.detail
+
+
 def test_ground_contact_ignores_takeoff_and_landing():
     m = AuthorityMonitor(Authority(), Limits())
     for kind in ("takeoff", "land"):
         assert all(m.update(_sample(0.01 * k, phase_kind=kind, h_m=0.0)) is None for k in range(400))
+
+
+def test_a_vehicle_its_land_detector_puts_on_the_ground_is_not_judged_on_its_attitude():
+    """Landing on PX4 SIH: the vehicle sat on the ground with its height estimate 0.3-1.3 m
+    above the arming height, our tilt targets unfollowable: no attitude_not_following then."""
+    tilted = (math.cos(0.2), math.sin(0.2), 0, 0)  # 23 deg from the measured attitude
+    m = AuthorityMonitor(Authority(), Limits())
+    assert all(m.update(_sample(0.01 * k, phase_kind="land", h_m=0.8, quat_target_prev_wxyz=tilted,
+                                vehicle_on_ground=True)) is None for k in range(400))
+    # the same in the air trips
+    assert any(m.update(_sample(4.0 + 0.01 * k, phase_kind="land", h_m=0.8, quat_target_prev_wxyz=tilted))
+               for k in range(400))
 
 
 @pytest.mark.parametrize("action, own, lands", [

@@ -31,6 +31,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from pymavlink.generator.mavcrc import x25crc
 
 from sitl_bridge.mocap import ForwardConfig, Pose, pose_covariance
+from sitl_bridge.timesync import stamp_for_vehicle_usec
 
 MAVLINK2_STX = 0xFD
 _HEADER = struct.Struct("<BBBBBBBHB")  # stx len incompat compat seq sysid compid msgid(lo16) msgid(hi8)
@@ -138,10 +139,11 @@ class OdometryForwarder:
         self._head = struct.Struct("<Q3f4f")  # time_usec, x y z, q: the only fields that change
 
     def forward(self, pose: Pose) -> None:
-        """pose.time_usec must already be in the vehicle's clock."""
+        """pose.time_usec in the vehicle's clock; sent in ours (sitl_bridge.timesync.stamp_for_vehicle_usec)."""
         x, y, z = pose.pos_ned_m
         w, qx, qy, qz = pose.quat_wxyz
-        self._head.pack_into(self._f.payload, 0, pose.time_usec, x, y, z, w, qx, qy, qz)
+        self._head.pack_into(self._f.payload, 0, stamp_for_vehicle_usec(self.link, pose.time_usec),
+                             x, y, z, w, qx, qy, qz)
         self._pose = pose
         self.link.send(self)
         self.sent += 1

@@ -32,19 +32,23 @@ from offboard.agent.cascade import Cascade, CascadeConfig, Command, Origin, idle
 from offboard.agent.estimator import EstimatorConfig, State, StateEstimator
 from offboard.agent.flight_stats import ErrorRecord, TimingSeries
 from offboard.agent.fast_mavlink import AttitudeTargetPacker, OdometryForwarder
-from offboard.agent.hover import HoverConfig, HoverThrustEstimator
+from offboard.agent.accel_bias import AccelBiasConfig, AccelBiasEstimator
+from offboard.agent.hover import HoverThrustEstimator
 from offboard.agent.offboard_protocol import CommandRunner
 from offboard.agent.pose_sources import PoseSource
 from offboard.agent.recording import CHANNELS, RecordingMixin
+from offboard.agent.references import ReferenceMixin
+from offboard.agent.startup import STARTUP_PHASES, StartupMixin
+from offboard.agent.vehicle_clock import VehicleClockMixin
 from offboard.agent.supervision import SupervisionMixin
 from offboard.flightlog import FLUSH_INTERVAL_S, FlightLog
-from offboard.mission import Mission, RefPoint, Trajectory
+from offboard.mission import Mission, Trajectory
 from sitl_bridge.connection import Link
 from sitl_bridge.mocap import ForwardConfig, PoseForwarder
 from sitl_bridge.gc_pacer import GcPacer
 from sitl_bridge.quiet import QuietWindow
 
-VEHICLE_CLOCK_MESSAGES = ("ATTITUDE", "ATTITUDE_QUATERNION")  # time_boot_ms: the vehicle's clock
+FOLLOWING_TILT_RAD = math.radians(5.0)  # measured tilt this close to the target: the vehicle follows
 
 
 @dataclass(frozen=True)
@@ -60,22 +64,32 @@ class AgentConfig:
     mass_kg: float = 0.65  # nominal model
     g_m_s2: float = 9.81
     hover_thrust_norm: float | None = None  # None: read MPC_THR_HOVER
+    # translational drag per unit mass (1/s) the FL cancels (offboard.agent.cascade); None: read
+    # SIH_KDV / SIH_MASS from a PX4 SIH vehicle, 0 when it has none (a real vehicle)
+    drag_per_s: float | None = 0.0
     link_timeout_s: float = 3.0  # vehicle clock without HEARTBEAT = link lost
     mode_grace_s: float = 0.3  # a mode other than OFFBOARD for this long = left OFFBOARD
     on_offboard_lost: str = "land"  # 'land': ask AUTO.LAND; 'release': leave it to the pilot
-    startup_timeout_s: float = 10.0  # wall seconds to get a pose and to enter OFFBOARD
+    startup_timeout_s: float = 10.0  # wall seconds to get a pose, and to fly once the vehicle is ready
+    ready_timeout_s: float = 90.0  # wall seconds to wait for the vehicle to be ready to arm
+    ready_report_s: float = 5.0  # a progress line this often (wall) while waiting for it
+    reacquire_s: float = 1.0  # on the ground: poses rejected as jumps this long (vehicle s) -> lock again
     command_retry_s: float = 8.0  # vehicle seconds to keep retrying a refused OFFBOARD/arm
     land_timeout_s: float = 8.0  # after the mission ends without touchdown -> AUTO.LAND
     release_timeout_s: float = 30.0  # vehicle seconds to wait for disarm after a hand-back
     touchdown_h_m: float = 0.1
     touchdown_vz_m_s: float = 0.3
     touchdown_hold_s: float = 0.3
+    touchdown_rest_s: float = 0.5  # landing, thrust < hover / 2 and no vertical motion this long: on the ground
+    land_detect_timeout_s: float = 10.0  # vehicle seconds after touchdown to wait for its land detector
     agent_land_speed_m_s: float = 0.5
     seed: int = 0
+    gains_path: str | None = None  # gains.toml (None: the packaged one)
     log_flush_interval_s: float = FLUSH_INTERVAL_S  # flight.csv reaches the OS at least this often (wall)
     quiet: bool = True  # hold background threads while a period runs (sitl_bridge.quiet)
     gc_pacing: bool = True  # cyclic GC only right after a send (sitl_bridge.gc_pacer)
     gate: PoseGateConfig = PoseGateConfig()  # pose plausibility (offboard.agent.pose_gate)
+    accel_bias: AccelBiasConfig = AccelBiasConfig()  # horizontal bias feed-forward (offboard.agent.accel_bias)
     # pre-arm offboard-loss check (offboard.agent.preflight): 'check' refuses to arm when the
     # vehicle would not land without the agent, 'set_land' sets COM_OBL_RC_ACT = 4 first,
     # 'allow' arms anyway (logged)
@@ -102,14 +116,14 @@ class Progress:
     last_event: str = ""
 
 
-class Agent(SupervisionMixin, RecordingMixin):
+class Agent(StartupMixin, SupervisionMixin, RecordingMixin, ReferenceMixin, VehicleClockMixin):
     def __init__(self, link: Link, pose: PoseSource, mission: Mission, cfg: AgentConfig,
                  log_dir, channels: dict | None = None, vehicle_label: str = ""):
         self.link, self.pose, self.mission, self.cfg = link, pose, mission, cfg
         self.traj = Trajectory(mission)
         self.estimator = StateEstimator(EstimatorConfig(rate_hz=cfg.rate_hz))
         self.cascade = Cascade(CascadeConfig(cfg.controller, cfg.setpoint, cfg.mass_kg, cfg.g_m_s2,
-                                             mission.limits, cfg.seed), channels)
+                                             mission.limits, cfg.seed, gains_path=cfg.gains_path), channels)
         self.forwarder = None
         if cfg.forward_pose:
             self.forwarder = (OdometryForwarder(link, cfg.forward) if cfg.forward.message == "odometry"
@@ -150,6 +164,17 @@ class Agent(SupervisionMixin, RecordingMixin):
         self._control_s = 0.0
         self._pending_row: tuple | None = None
         self.hover: HoverThrustEstimator | None = None
+        self.bias = AccelBiasEstimator(replace(cfg.accel_bias, rate_hz=cfg.rate_hz))
+        self.notify = None  # callable(str): progress lines for the user (fqlsni fly prints them)
+        self._ready_wall0 = math.nan  # when the agent first waited for the vehicle (wall)
+        self._startup_wall0 = self._ready_next_report = 0.0
+        self._ready_last: tuple = ()
+        self._loiter_asked_wall = math.nan  # first AUTO.LOITER asked of a vehicle disarmed in OFFBOARD (wall)
+        self._loiter_retry_wall = 0.0
+        self._disarm_sent_t = math.nan
+        self._jump_t0 = math.nan
+        self._vehicle_att_err = 0.0  # the vehicle's ATTITUDE_TARGET vs ATTITUDE_QUATERNION (rad; 0 unknown)
+        self._latency_ms = math.nan  # the period's pose: vehicle time at its read - its stamp (TIMESYNC)
         self.origin: Origin | None = None
         self.t_arm = math.nan
         self._gain_cols = [(ch, k) for ch, g in self.cascade.gains().items() for k in g]
@@ -172,11 +197,12 @@ class Agent(SupervisionMixin, RecordingMixin):
         self._age_s = 0.0  # vehicle seconds since the last pose, this period
         self._mode_bad_since = math.nan
         self._touch_since = math.nan
+        self._rest_since = math.nan
         self._land_override: tuple[float, float, float, float] | None = None  # t0, h0, x, y
         self._hold_logged = False
         self._link_lost = False
         self._last_cmd: Command | None = None
-        self._wall0 = time.monotonic()
+        self._wall0 = self._pose_wait_wall0 = time.monotonic()
         self._last_loop_wall = math.nan
         self._t = 0.0
         self._retry: tuple | None = None
@@ -212,6 +238,7 @@ class Agent(SupervisionMixin, RecordingMixin):
         self.log.write_summary(self._summary())
         try:
             self._init_hover()
+            self._init_drag()
             self._preflight()
             self._watch_params()
             self.gc.start()
@@ -314,21 +341,13 @@ class Agent(SupervisionMixin, RecordingMixin):
         """The pose if the plausibility gate accepts it, else None (rejection counted)."""
         if pose is None:
             return None
-        gate = self.gate  # the vehicle's clock bounds only the first lock: not looked up after it
-        vehicle_now = math.nan if gate.locked else self._vehicle_now_s()
-        if gate.check(pose, time.monotonic(), self.estimator.state, vehicle_now) is None:
+        if self.gate.check(pose, time.monotonic(), self.estimator.state, self._vehicle_now_s(),
+                           self._near_ground()) is None:
             return pose
         self.counts["rejected_poses"] += 1
+        if self.phase in STARTUP_PHASES:
+            self._maybe_reacquire(pose)
         return None
-
-    def _vehicle_now_s(self) -> float:
-        """The vehicle's clock from its newest ATTITUDE* time stamp (a lower bound), NaN if none."""
-        now = math.nan
-        for name in VEHICLE_CLOCK_MESSAGES:
-            m = self.link.latest.get(name)
-            if m is not None and not (m.time_boot_ms * 1e-3 <= now):
-                now = m.time_boot_ms * 1e-3
-        return now
 
     def _housekeeping(self, t: float) -> None:
         """After the setpoint has left: what does not shape this period's setpoint (the
@@ -341,12 +360,29 @@ class Agent(SupervisionMixin, RecordingMixin):
         if self._after_send is not None:
             t, s, ref, rel, cmd, dt = self._after_send
             self._after_send = None
-            # the hover-thrust estimate learns from the thrust just sent (used from the next period)
-            airborne = rel[2] > 0.15
+            # the hover-thrust and acceleration-bias estimates learn from the setpoint just sent
+            # (used from the next period); both frozen on the ground (offboard.agent.accel_bias)
+            # only while the vehicle follows the attitude asked (else neither the thrust nor the
+            # acceleration says anything about the vehicle); the bias, when the vehicle's drag is
+            # unknown, only while the horizontal reference is at rest (a drag the model lacks
+            # would be learned as a bias on every leg: an integral on the tracking lag)
+            # and neither while landing: near the floor, then on it with an estimate that may sit
+            # above the arming height (PX4 SIH), the hover estimate fell to its bound and hid the
+            # touchdown (offboard.agent.supervision)
+            airborne = self._airborne(rel) and self._phase_kind(ref) != "land"
             tilt = math.acos(max(-1.0, min(1.0, math.cos(s.euler_rad[0]) * math.cos(s.euler_rad[1]))))
-            self.hover.update(cmd.thrust_norm, tilt, -s.acc_ned_m_s2[2], dt, airborne, cmd.saturated)
-            self._watch_authority(t, s, ref, rel, cmd)
-            self._check_touchdown(t, s, ref, rel)
+            roll_sp, pitch_sp, _ = cmd.att_sp_rad
+            tilt_sp = math.acos(max(-1.0, min(1.0, math.cos(roll_sp) * math.cos(pitch_sp))))
+            following = abs(tilt - tilt_sp) < FOLLOWING_TILT_RAD
+            self.hover.update(cmd.thrust_norm, tilt, -s.acc_ned_m_s2[2], dt, airborne and following,
+                              cmd.saturated)
+            bias_may_learn = self.drag_known or (math.hypot(ref.dx, ref.dy) < 0.05
+                                                 and math.hypot(ref.ddx, ref.ddy) < 0.05)
+            self.bias.update(cmd.acc_cmd_ned, s.acc_ned_m_s2[:2], dt,
+                             airborne and following and bias_may_learn and cmd.bias_used,
+                             cmd.limited or cmd.saturated, tilt)
+            self._watch_authority(t, s, ref, rel, cmd, tilt_sp)
+            self._check_touchdown(t, s, ref, rel, cmd.thrust_norm)
         self._drain_statustext()
         self._drain_params()
         self._poll_commands(t)
@@ -375,7 +411,7 @@ class Agent(SupervisionMixin, RecordingMixin):
             t = self.estimator.state.t_s + (wall - self._last_pose_wall) * self._rate_est
             state = self.estimator.state.predict(t)
         else:
-            if wall - self._wall0 > cfg.startup_timeout_s:
+            if wall - self._pose_wait_wall0 > cfg.startup_timeout_s:
                 why = self._no_pose_reason()
                 self._event("no_pose", why)
                 self._fail("link_lost", "no_pose", why)
@@ -383,79 +419,25 @@ class Agent(SupervisionMixin, RecordingMixin):
             return False
         self._t = t
         self._age_s = age = 0.0 if pose is not None else self._pose_age_s(wall)
+        if pose is not None:
+            self._latency_ms = self._pose_latency_ms(pose, wall)
         self._step(state, t, age, wall)
         return True
-
-    def _pose_age_s(self, wall: float) -> float:
-        """Vehicle seconds since the last pose, for the pose watchdog (the prediction itself runs
-        on the wall-clock estimate, so its time always advances). The wall-clock estimate (wall
-        gap x the measured clock rate) is capped by the vehicle's own clock (the newest ATTITUDE*
-        time stamp on the link): a simulator that stalls or runs slower than its --speed stops
-        its clock, and that is no pose loss. After pose_timeout_s + hold_s of real (wall)
-        silence the wall estimate alone decides, so a vehicle gone quiet is never waited for."""
-        gap_wall_s = wall - self._last_pose_wall
-        est_s = gap_wall_s * self._rate_est
-        lim = self.mission.limits
-        if gap_wall_s > lim.pose_timeout_s + lim.hold_s:
-            return est_s
-        vehicle_now_s = self._vehicle_now_s()
-        if math.isnan(vehicle_now_s):
-            return est_s
-        behind = vehicle_now_s - self.estimator.state.t_s
-        if behind < 0.0:  # the newest pose is stamped ahead of the vehicle's own clock: no cap
-            return est_s
-        return min(est_s, behind)
-
-    def _track_rate(self, wall: float, t: float) -> None:
-        """Vehicle seconds per wall second over the last ~second of poses (<= configured)."""
-        if self._rate_ref is None:
-            self._rate_ref = (wall, t)
-            return
-        w0, t0 = self._rate_ref
-        if wall - w0 >= 1.0 / self.cfg.clock_rate:
-            r = (t - t0) / (wall - w0)
-            self._rate_est = min(max(r, 0.1 * self.cfg.clock_rate), self.cfg.clock_rate)
-            self._rate_ref = (wall, t)
 
     def _step(self, s: State, t: float, age: float, wall: float) -> None:
         cfg = self.cfg
         ph = self.phase
         hover = self.hover
         yaw_now = s.euler_rad[2]
-        if self.interrupts and ph in ("wait_pose", "prestream", "enter_offboard", "arming"):
+        if self.interrupts and ph in STARTUP_PHASES:
             self._fail("interrupted", "interrupt", f"Ctrl-C before take-off (phase {ph})")
             self._event("interrupt", f"Ctrl-C before take-off (phase {ph})")
             if self.link.status.armed:
                 self.runner.submit("disarm", self.link.disarm)
             self._goto("aborted", t)
             return
-        if ph == "wait_pose":
-            if self.estimator.valid:
-                st = self.link.status
-                if st.offboard and not st.armed:
-                    self._event("quirk_offboard_disarmed", "vehicle disarmed in OFFBOARD: AUTO.LOITER first")
-                    self.runner.submit("AUTO.LOITER", self.link.set_mode, "AUTO.LOITER")
-                self._goto("prestream", t)
-            return
-        if ph in ("prestream", "enter_offboard", "arming"):
-            q, thr = idle_command(yaw_now, 0.0)
-            self._send(q, thr, None, t)
-            if wall - self._wall0 > cfg.startup_timeout_s + 10.0:
-                self._abort(t, f"not flying after {cfg.startup_timeout_s + 10:g} s (mode {self.link.status.mode})")
-            elif ph == "prestream" and t - self._phase_t0 >= cfg.prestream_s and not self.runner.busy:
-                self.runner.submit("OFFBOARD", self.link.set_mode, "OFFBOARD")
-                self._goto("enter_offboard", t)
-            elif ph == "enter_offboard" and self.link.status.offboard and not self.runner.busy:
-                self.runner.submit("arm", self.link.arm)
-                self._goto("arming", t)
-            elif ph == "arming" and self.link.status.armed:
-                self.origin = Origin(s.pos_ned_m, yaw_now)
-                self.t_arm = t
-                self._t_ctrl = t
-                self._reset_cascade = True  # after this period's send (the FQL draws take ms)
-                self._event("armed", f"origin NED {tuple(round(v, 3) for v in s.pos_ned_m)} m, "
-                            f"yaw {math.degrees(yaw_now):.1f} deg")
-                self._goto("flying", t)
+        if ph in STARTUP_PHASES:
+            self._step_startup(s, t, wall, age)
             return
         if ph == "released":
             if not self.link.status.armed:
@@ -468,11 +450,9 @@ class Agent(SupervisionMixin, RecordingMixin):
         if ph == "disarming":
             q, thr = idle_command(yaw_now, 0.0)
             self._send(q, thr, None, t)
-            if not self.link.status.armed:
-                self._event("disarmed", "")
-                self._goto("done", t)
-            elif t - self._phase_t0 > self.cfg.command_retry_s and not self.runner.busy:
-                self._release(t, "disarm not confirmed: AUTO.LAND", fail=False)
+            # rows until the disarm (the land detector takes ~1 s): the log reaches the end
+            self._pending_row = (t, self._reference(t, s, self._rel(s)), s, None, "land")
+            self._step_disarming(t)
             return
         # --- flying --- (the mode watch runs after the send, see _housekeeping)
         if self.interrupts >= 2:
@@ -487,7 +467,9 @@ class Agent(SupervisionMixin, RecordingMixin):
         if watch == safety.LAND:
             why = f"no pose for {age:.2f} s: AUTO.LAND"
             if self.gate.consecutive_rejects:
-                why += f" ({self.gate.consecutive_rejects} rejected poses, last: {self.gate.last_reason})"
+                g = self.gate
+                jump = f": {g.last_detail}" if g.last_reason.endswith("_jump") and g.last_detail else ""
+                why += f" ({g.consecutive_rejects} rejected poses, first: {g.first_detail}; last: {g.last_reason}{jump})"
             self._event("pose_lost", why)
             self._fail("failsafe", "pose_lost", why)
             self._release(t, "pose lost")
@@ -526,7 +508,7 @@ class Agent(SupervisionMixin, RecordingMixin):
             self._pending_row = (t, ref, s, None, "arm")
             return
         c0 = time.perf_counter()
-        cmd = self.cascade.step(s, ref, self.origin, dt, hover)
+        cmd = self.cascade.step(s, ref, self.origin, dt, hover, self.bias.value)
         self._control_s += time.perf_counter() - c0
         self._send(cmd.quat_wxyz, cmd.thrust_norm, cmd, t)
         self._last_cmd = cmd
@@ -536,53 +518,6 @@ class Agent(SupervisionMixin, RecordingMixin):
         self._after_send = (t, s, ref, rel, cmd, dt)
 
     # --- pieces ---------------------------------------------------------------------
-    def _phase_kind(self, ref: RefPoint) -> str:
-        if self._land_override is not None:
-            return "land"
-        return self.mission.phases[ref.phase_index].kind
-
-    def _rel(self, s: State) -> tuple[float, float, float]:
-        x0, y0, d0 = self.origin.pos_ned_m
-        return s.pos_ned_m[0] - x0, s.pos_ned_m[1] - y0, d0 - s.pos_ned_m[2]
-
-    def _reference_ahead(self, t: float, s: State, rel) -> RefPoint:
-        """The reference at t, from the one evaluated ahead after the last send when t is
-        the pose time it was evaluated for (the usual case), else evaluated now. Exact either
-        way: the same function of the same t (and the same landing override)."""
-        ahead = self._ref_ahead
-        self._ref_ahead = None
-        if ahead is not None and ahead[0] == t and ahead[1] is self._land_override:
-            self.counts["refs_ahead"] += 1
-            return ahead[2]
-        return self._reference(t, s, rel)
-
-    def _prepare_next_reference(self) -> None:
-        """After the send: evaluate the reference for the pose due next (one period on in the
-        pose clock, computed exactly as the estimator computes its time from time_usec)."""
-        last = self.estimator.last_pose
-        if last is None or self.phase != "flying":
-            return
-        t_next = (last.time_usec + self._period_usec) * 1e-6
-        self._ref_ahead = (t_next, self._land_override, self._reference(t_next, None, None))
-
-    def _reference(self, t: float, s: State, rel) -> RefPoint:
-        tm = t - self.t_arm
-        ref = self.traj(tm, self.cascade.ff_preview_s)
-        if self._land_override is None:
-            return ref
-        t0, h0, x, y = self._land_override
-        h = max(h0 - self.cfg.agent_land_speed_m_s * max(0.0, t - t0), -0.2)  # t0: descent start
-        return RefPoint(tm, ref.phase_index, "land", x, y, h, ref.yaw, None, None, False)
-
-    def _start_agent_land(self, t: float, s: State, into_fence: bool = False, hold_s: float = 0.0) -> None:
-        """Land where the vehicle is (or at the nearest point inside the fence), after holding
-        its height for ``hold_s``."""
-        rel = self._rel(s)
-        x, y = rel[0], rel[1]
-        if into_fence:
-            x, y = safety.clamp_into_fence(x, y, self.mission.limits)
-        self._land_override = (t + hold_s, max(rel[2], 0.0), x, y)
-
     def _goto(self, phase: str, t: float) -> None:
         self._event("phase", phase)
         self.phase = phase
@@ -596,22 +531,6 @@ class Agent(SupervisionMixin, RecordingMixin):
         self.progress.events += 1
         if kind != "phase" and kind != "command_ok":
             self.progress.last_event = f"{kind}: {detail}"
-
-    def _init_hover(self) -> None:
-        cfg = self.cfg
-        hov = cfg.hover_thrust_norm
-        if hov is None:
-            try:
-                hov = self.link.get_param("MPC_THR_HOVER", timeout_s=0.5, retries=3)
-                self._event("param", f"MPC_THR_HOVER = {hov:.3f}")
-            except Exception as exc:
-                hov = 0.5
-                self._event("param_failed", f"MPC_THR_HOVER unreadable ({exc}); using 0.5")
-        if not (0.05 <= hov <= 0.95):
-            self._event("param_bad", f"MPC_THR_HOVER = {hov} out of range; using 0.5")
-            hov = 0.5
-        self.hover = HoverThrustEstimator(hov, cfg.g_m_s2, HoverConfig(rate_hz=cfg.rate_hz))
-        self.hover_initial = hov
 
     def _send(self, q, thrust, cmd: Command | None, t: float) -> None:
         """SET_ATTITUDE_TARGET stamped with the pose time (packed directly, see fast_mavlink)."""

@@ -13,9 +13,12 @@ one forged or corrupt sample cannot lock out the real stream. Rules, in order:
   millisecond after a real pose would otherwise pass the position bound and turn into a
   velocity spike of the differentiated estimate.
 * ``time_future``: more than ``future_s`` after the vehicle time expected now: the newest
-  accepted stamp plus the wall time since it, times the vehicle-clock rate (``rate``).
-  Before the first lock the vehicle's own clock (``vehicle_now_s``, e.g. the newest
-  ATTITUDE time stamp, a lower bound of its clock) bounds it when known, with
+  accepted stamp plus the wall time since it, times the vehicle-clock rate (``rate``), or the
+  vehicle's own clock (``vehicle_now_s``, the newest ATTITUDE time stamp, a lower bound of
+  its clock) when that is later. Without the second term a vehicle clock that once runs
+  ahead of the wall estimate (a simulator at x3 catching up 20 ms of wall lag runs 60 ms of
+  its time in a burst) would leave every later real pose "in the future" for good.
+  Before the first lock the vehicle's clock alone bounds it when known, with
   ``acquire_future_s`` (0.5 s) of slack for telemetry delay.
 * ``position_jump`` / ``attitude_jump``: the innovation against the estimator's
   constant-velocity prediction to the pose's time exceeds what the vehicle can physically
@@ -24,6 +27,12 @@ one forged or corrupt sample cannot lock out the real stream. Rules, in order:
   gate is rejecting jumps, ``dt`` stops growing at the first rejected sample: the bound of a
   silent gap grows with it (nothing is known), but a stream that keeps contradicting the
   track cannot get in by waiting (a replaced stream 1 m off would pass after 0.3 s of 2 g).
+* Touchdown: ``near_ground`` (the agent: armed and below 0.3 m above the arming height), a
+  pose the track's prediction rejects may still match the newest accepted pose held still,
+  within the same bounds: the floor stops a landing vehicle dead (the built-in simulator's
+  Z-N PID hit it at 1.7 m/s; the estimate's rates spiked and the extrapolated track ran on
+  1.5 m below the floor, locking every later pose out). An attacker gains nothing new
+  there: such a pose must sit still where the vehicle last was.
 * Acquisition: until ``acquire_n`` consecutive samples agree with each other (increasing
   time stamps less than ``acquire_gap_s`` apart, steps within the same physical bounds),
   samples are counted as ``acquiring`` and not used; a sample that disagrees restarts it.
@@ -72,9 +81,12 @@ class PoseGate:
     accepted: int = 0
     consecutive_rejects: int = 0
     last_reason: str = ""
+    last_detail: str = ""  # of the last jump rejection: the innovation and its bound
+    first_detail: str = ""  # the first rejection of the current run of rejections
 
     def __post_init__(self) -> None:
         self._newest_usec: int | None = None
+        self._newest_pose: Pose | None = None
         self._newest_wall_s = math.nan
         self._cand: Pose | None = None  # the last sample of the acquisition run
         self._cand_n = 0
@@ -84,12 +96,21 @@ class PoseGate:
     def locked(self) -> bool:
         return self._newest_usec is not None
 
-    def check(self, pose: Pose, wall_s: float, state=None, vehicle_now_s: float = math.nan) -> str | None:
+    def relock(self) -> None:
+        """Forget the lock (counts kept): the next poses must acquire a first lock again. Only
+        for a vehicle on the ground whose estimate was reset (offboard.agent.startup)."""
+        self.__post_init__()
+        self.consecutive_rejects = 0
+
+    def check(self, pose: Pose, wall_s: float, state=None, vehicle_now_s: float = math.nan,
+              near_ground: bool = False) -> str | None:
         """None if ``pose`` may be used (it becomes the newest), else the reason (counted).
         ``state``: the estimator's latest State (its ``predict(t)`` is the innovation's
-        reference), None before the first pose."""
-        reason = self._reason(pose, wall_s, state, vehicle_now_s)
+        reference), None before the first pose. ``near_ground``: the vehicle is within reach
+        of the floor, where it may stop dead (touchdown)."""
+        reason = self._reason(pose, wall_s, state, vehicle_now_s, near_ground)
         if reason is None:
+            self._newest_pose = pose
             self._newest_usec = pose.time_usec
             self._newest_wall_s = wall_s
             self._jump_since_s = math.nan
@@ -99,9 +120,11 @@ class PoseGate:
         self.counts[reason] += 1
         self.consecutive_rejects += 1
         self.last_reason = reason
+        if self.consecutive_rejects == 1:
+            self.first_detail = f"{reason}: {self.last_detail}" if reason.endswith("_jump") else reason
         return reason
 
-    def _reason(self, pose: Pose, wall_s: float, state, vehicle_now_s: float) -> str | None:
+    def _reason(self, pose: Pose, wall_s: float, state, vehicle_now_s: float, near_ground: bool) -> str | None:
         if not pose.is_finite():
             return "nonfinite"
         c = self.cfg
@@ -113,6 +136,8 @@ class PoseGate:
         if dt_us < c.min_dt_s * 1e6:
             return "too_soon"
         expected_usec = self._newest_usec + max(0.0, wall_s - self._newest_wall_s) * self.rate * 1e6
+        if math.isfinite(vehicle_now_s):  # the vehicle's own clock ran ahead of the wall estimate
+            expected_usec = max(expected_usec, vehicle_now_s * 1e6)
         if pose.time_usec > expected_usec + c.future_s * 1e6:
             return "time_future"
         if state is not None:
@@ -121,6 +146,12 @@ class PoseGate:
             pred = state.predict(t) if dt > 0 else state
             bound_dt = dt if math.isnan(self._jump_since_s) else min(dt, self._jump_since_s - state.t_s)
             reason = self._innovation(pose, pred.pos_ned_m, pred.quat_wxyz, max(0.0, bound_dt))
+            if reason is not None and near_ground and self._newest_pose is not None:
+                # touchdown: the floor stops the vehicle dead (1.7 m/s to 0 in a step, the attitude
+                # levelled), which the track's extrapolation cannot follow; held still it can
+                last = self._newest_pose
+                if self._innovation(pose, last.pos_ned_m, last.quat_wxyz, dt_us * 1e-6) is None:
+                    return None
             if reason is not None and math.isnan(self._jump_since_s):
                 self._jump_since_s = t
             return reason
@@ -129,9 +160,13 @@ class PoseGate:
     def _innovation(self, pose: Pose, pos_ref, quat_ref, dt: float) -> str | None:
         c = self.cfg
         err = math.dist(pose.pos_ned_m, pos_ref)
-        if err > c.pos_margin_m + c.vel_margin_m_s * dt + 0.5 * c.acc_max_m_s2 * dt * dt:
+        bound = c.pos_margin_m + c.vel_margin_m_s * dt + 0.5 * c.acc_max_m_s2 * dt * dt
+        if err > bound:
+            self.last_detail = f"{err:.3f} m off the track, bound {bound:.3f} m"
             return "position_jump"
-        if quat_angle_rad(pose.quat_wxyz, quat_ref) > c.att_margin_rad + c.rate_max_rad_s * dt:
+        ang, bound = quat_angle_rad(pose.quat_wxyz, quat_ref), c.att_margin_rad + c.rate_max_rad_s * dt
+        if ang > bound:
+            self.last_detail = f"{math.degrees(ang):.1f} deg off the track, bound {math.degrees(bound):.1f} deg"
             return "attitude_jump"
         return None
 

@@ -303,11 +303,20 @@ def load_plugin(spec: str, **options) -> PoseSource:
 
 
 def open_pose_source(spec: str, vehicle_link: Link, default_mocap_url: str | None,
-                     sysid: int | None = None, compid: int | None = None, signed: bool = False) -> PoseSource:
+                     sysid: int | None = None, compid: int | None = None, signed: bool = False,
+                     mocap=None) -> PoseSource:
     """From the --pose option: 'mocap' (the simulator's stream), 'mocap:URL',
-    'mocap-local:URL' (our clock), 'vehicle', or 'plugin:module:factory'. ``sysid``/``compid``:
-    the motion-capture sender's MAVLink ids (None: the first sender's, then pinned); ``signed``:
-    the mocap frames must be signed with the vehicle link's key."""
+    'mocap-local:URL' (our clock), 'vehicle', 'plugin:module:factory', or a libmotioncapture
+    backend 'vicon:HOST[:BODY]', 'optitrack:...', 'qualisys:...', 'vrpn:...', 'mock[:BODY]'
+    (``mocap``: its ``offboard.agent.mocap_sources.MocapSourceConfig``; docs/mocap.md).
+    ``sysid``/``compid``: the motion-capture sender's MAVLink ids (None: the first sender's,
+    then pinned); ``signed``: the mocap frames must be signed with the vehicle link's key."""
+    from offboard.mocap.client import BACKENDS
+
+    if spec.partition(":")[0] in BACKENDS:
+        from offboard.agent.mocap_sources import MocapSourceConfig, open_mocap_source
+
+        return open_mocap_source(spec, vehicle_link, mocap or MocapSourceConfig())
     ids = dict(sysid=sysid, compid=compid)
     if signed:
         st = getattr(vehicle_link, "signing", None)
@@ -327,7 +336,8 @@ def open_pose_source(spec: str, vehicle_link: Link, default_mocap_url: str | Non
         return VehiclePoseSource(vehicle_link)
     if spec.startswith("plugin:"):
         return load_plugin(spec[len("plugin:"):])
-    raise ValueError(f"--pose '{spec}': use mocap, mocap:URL, mocap-local:URL, vehicle or "
-                     "plugin:module:factory")
+    raise ValueError(f"--pose '{spec}': use mocap, mocap:URL, mocap-local:URL, vehicle, "
+                     "plugin:module:factory or a motion-capture system (vicon:HOST[:BODY], "
+                     "optitrack:..., qualisys:..., vrpn:..., mock[:BODY]; docs/mocap.md)")
 
 

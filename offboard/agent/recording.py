@@ -23,11 +23,11 @@ class RecordingMixin:
             cols += [f"ref_{c}", c]
         cols += ["vx", "vy", "vz", "p", "q", "r",
                  "sp_qw", "sp_qx", "sp_qy", "sp_qz", "sp_p", "sp_q", "sp_r", "sp_thrust_norm",
-                 "thrust_n", "hover_norm"]
+                 "thrust_n", "hover_norm", "bias_x_m_s2", "bias_y_m_s2"]
         cols += [f"v_{n}" for n in self.cascade.ch]
         cols += [f"ff_{n}" for n in self._ff_cols]
         cols += [f"gain_{ch}_{k}" for ch, k in self._gain_cols]
-        cols += ["pose_age_ms", "predicted", "compute_ms", "period_ms"]
+        cols += ["pose_age_ms", "pose_latency_ms", "vehicle_att_err_deg", "predicted", "compute_ms", "period_ms"]
         return cols
 
     def _record(self, t: float, ref: RefPoint, s: State, cmd: Command | None, kind: str) -> None:
@@ -49,13 +49,16 @@ class RecordingMixin:
             gains = self.cascade.gains()
             v = cmd.v
             body = (*cmd.quat_wxyz, *cmd.rates_frd_rad_s, cmd.thrust_norm, cmd.thrust_n, self.hover.value,
+                    *self.bias.value,
                     *[v.get(n, math.nan) for n in self.cascade.ch],
                     *[cmd.ff.get(n, math.nan) for n in self._ff_cols],
                     *[gains[ch].get(k, math.nan) for ch, k in self._gain_cols])
         else:
-            body = self._nan_body_head + (self.hover.value,) + self._nan_body_tail
+            body = self._nan_body_head + (self.hover.value, *self.bias.value) + self._nan_body_tail
         age_ms = self._age_s * 1e3
-        self.log.row(head + body + (age_ms, int(s.predicted), self.compute_ms.last, self.period_ms.last))
+        self.log.row(head + body + (age_ms, self._latency_ms, math.degrees(self._vehicle_att_err),
+                                    int(s.predicted), self.compute_ms.last,
+                                    self.period_ms.last))
         if kind in ("track", "hold"):  # what the metrics cover
             self._rec.append(tm, (rx, ry, rz, rroll, rpitch, ryaw), (x, y, z, roll, pitch, yaw))
         p = self.progress
@@ -154,6 +157,9 @@ class RecordingMixin:
                            self.forwarder.sent if self.forwarder else 0),
             "hover_thrust_norm": {"initial": getattr(self, "hover_initial", None),
                                   "final": self.hover.value if self.hover else None},
+            "drag_per_s": {"value": getattr(self, "drag_per_s", None), "known": getattr(self, "drag_known", None)},
+            "accel_bias_ned_m_s2": {"final": list(self.bias.value), "updates": self.bias.updates,
+                                    "enabled": self.bias.cfg.enabled},
             "timing": None if live else self.timing(nominal_ms),
             "gc": self._gc_summary(),
             "flight_s": (self._t - self.t_arm) if math.isfinite(self.t_arm) else 0.0,

@@ -16,7 +16,7 @@ from offboard.agent.cascade import Command
 from offboard.agent.estimator import State
 from offboard.agent.monitors import Sample
 from offboard.agent.preflight import LAND_VALUE, offboard_loss_outcome
-from offboard.control.translational_fl import quat_from_euler
+from offboard.control.translational_fl import quat_angle_rad, quat_from_euler
 from offboard.mission import RefPoint
 from sitl_bridge.commands import decode_param
 
@@ -33,17 +33,17 @@ class SupervisionMixin:
             for _, sev, text in new:
                 self._event("vehicle", text, severity=sev)
 
-    def _watch_authority(self, t: float, s: State, ref: RefPoint, rel, cmd: Command) -> None:
-        """Control-authority monitors (offboard.agent.monitors) on the period just sent;
-        a trip: hold, then land where the vehicle is."""
+    def _watch_authority(self, t: float, s: State, ref: RefPoint, rel, cmd: Command, tilt_sp: float) -> None:
+        """Control-authority monitors (offboard.agent.monitors) on the period just sent
+        (``tilt_sp``: its commanded tilt, rad); a trip: hold, then land where the vehicle is."""
+        self._vehicle_att_err = self._vehicle_att_err_rad(t)
         r = cmd.refs_abs
         p = s.pos_ned_m
         err = math.sqrt((r["x"] - p[0]) ** 2 + (r["y"] - p[1]) ** 2 + (r["z"] - p[2]) ** 2)
-        roll, pitch, yaw = cmd.att_sp_rad
-        tilt = math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch))))
-        target = quat_from_euler(roll, pitch, yaw)
-        trip = self.monitor.update(Sample(t, self._phase_kind(ref), cmd.thrust_norm, tilt, s.quat_wxyz,
-                                          self._prev_target_q, rel[2], ref.h, err))
+        target = quat_from_euler(*cmd.att_sp_rad)
+        trip = self.monitor.update(Sample(t, self._phase_kind(ref), cmd.thrust_norm, tilt_sp, s.quat_wxyz,
+                                          self._prev_target_q, rel[2], ref.h, err,
+                                          self._vehicle_landed() is True, self._vehicle_att_err))
         self._prev_target_q = target
         if trip is None:
             return
@@ -55,17 +55,35 @@ class SupervisionMixin:
         if self._land_override is None:
             self._start_agent_land(t, s, hold_s=hold_s)
 
-    def _check_touchdown(self, t: float, s: State, ref: RefPoint, rel) -> None:
+    def _check_touchdown(self, t: float, s: State, ref: RefPoint, rel, thrust_norm: float = math.nan) -> None:
+        """Touchdown while landing, whichever comes first: low and still by our pose for
+        touchdown_hold_s; the vehicle's own land detector on the ground (EXTENDED_SYS_STATE);
+        or resting: for touchdown_rest_s the reference more than 0.1 m below the vehicle, the
+        thrust asked below 3/4 of the hover thrust (frozen while landing) and no vertical motion
+        (in the air that thrust sinks at g/4 or more: it cannot stay still for 0.5 s).
+        PX4 SIH's height estimate was seen 0.24-1.3 m above the arming height with the vehicle
+        on the ground: the agent waited 60 s for a height that never came, or its attitude
+        monitor tripped on a vehicle that could not tilt (lost_control, exit 5)."""
         cfg = self.cfg
         landing = self._phase_kind(ref) == "land"
-        if landing and rel[2] < cfg.touchdown_h_m and abs(s.vel_ned_m_s[2]) < cfg.touchdown_vz_m_s \
-                and ref.h <= 0.0:
+        still = abs(s.vel_ned_m_s[2]) < cfg.touchdown_vz_m_s
+        low = rel[2] < cfg.touchdown_h_m and still and ref.h <= 0.0
+        detector = landing and self._vehicle_landed() is True
+        resting = landing and still and thrust_norm < 0.75 * self.hover.value and ref.h < rel[2] - 0.1
+        if not resting:
+            self._rest_since = math.nan
+        elif math.isnan(self._rest_since):
+            self._rest_since = t
+        rested = resting and t - self._rest_since >= cfg.touchdown_rest_s
+        if landing and (low or detector or rested):
             if math.isnan(self._touch_since):
                 self._touch_since = t
-            elif t - self._touch_since >= cfg.touchdown_hold_s:
-                self._event("touchdown", f"h {rel[2]:.3f} m")
+            elif t - self._touch_since >= cfg.touchdown_hold_s or rested:
+                why = "" if low else (", the vehicle's land detector on ground" if detector else
+                                      f", resting: thrust {thrust_norm:.2f} < 3/4 of the hover thrust, no vertical motion")
+                self._event("touchdown", f"h {rel[2]:.3f} m" + why)
                 self._touchdown_planned = self._land_override is None and self._authority_hold is None
-                self.runner.submit("disarm", self.link.disarm)
+                self._disarm_sent_t = math.nan  # sent once the vehicle's land detector agrees
                 self._goto("disarming", t)
                 return
         else:
@@ -73,6 +91,49 @@ class SupervisionMixin:
         if ref.done and t - self.t_arm > self.traj.end_s + cfg.land_timeout_s:
             self._fail("failsafe", "no_touchdown", f"no touchdown {cfg.land_timeout_s:g} s after the mission end")
             self._release(t, f"no touchdown {cfg.land_timeout_s:g} s after the mission end")
+
+    def _vehicle_att_err_rad(self, t: float) -> float:
+        """The vehicle's own attitude error: ATTITUDE_TARGET vs ATTITUDE_QUATERNION, both from
+        the last 0.3 s of the vehicle's clock and within 0.1 s of each other; 0 if unknown."""
+        latest = self.link.latest
+        tgt, att = latest.get("ATTITUDE_TARGET"), latest.get("ATTITUDE_QUATERNION")
+        if tgt is None or att is None:
+            return 0.0
+        t_tgt, t_att = tgt.time_boot_ms * 1e-3, att.time_boot_ms * 1e-3
+        if abs(t_tgt - t_att) > 0.1 or t - min(t_tgt, t_att) > 0.3 or tgt.type_mask & 128:
+            return 0.0  # stale, or bit 7: the target's attitude is to be ignored
+        return quat_angle_rad(tuple(tgt.q), (att.q1, att.q2, att.q3, att.q4))
+
+    def _vehicle_landed(self) -> bool | None:
+        """The vehicle's land detector (EXTENDED_SYS_STATE): True on the ground, None if the
+        vehicle sends no landed state."""
+        ext = self.link.latest.get("EXTENDED_SYS_STATE")
+        if ext is None or ext.landed_state == mavlink.MAV_LANDED_STATE_UNDEFINED:
+            return None
+        return ext.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+
+    def _step_disarming(self, t: float) -> None:
+        """After touchdown: idle thrust until the vehicle's land detector says landed, then
+        disarm (PX4 refuses "Disarming denied: not landed" before; it may also disarm by
+        itself, COM_DISARM_LAND). Without a landed state, or after ``land_detect_timeout_s``,
+        disarm anyway; a disarm not confirmed in ``command_retry_s``: AUTO.LAND."""
+        cfg = self.cfg
+        if not self.link.status.armed:
+            self._event("disarmed", f"{t - self._phase_t0:.2f} s after touchdown")
+            self._goto("done", t)
+        elif math.isnan(self._disarm_sent_t):
+            landed = self._vehicle_landed()
+            waited = t - self._phase_t0
+            if landed is not False or waited > cfg.land_detect_timeout_s:
+                if landed is False:
+                    self._event("land_detector_timeout", f"vehicle not landed {waited:.1f} s after "
+                                "touchdown: disarming anyway")
+                elif landed:
+                    self._event("vehicle_landed", f"land detector: on ground {waited:.2f} s after touchdown")
+                self.runner.submit("disarm", self.link.disarm)
+                self._disarm_sent_t = t
+        elif t - self._disarm_sent_t > cfg.command_retry_s and not self.runner.busy:
+            self._release(t, "disarm not confirmed: AUTO.LAND", fail=False)
 
     def _watch_mode(self, t: float) -> None:
         st = self.link.status
@@ -148,8 +209,8 @@ class SupervisionMixin:
         if self.phase in ("prestream", "enter_offboard", "arming"):
             hint = ""
             if getattr(err, "result", None) in TRANSIENT:
-                hint = (f" (the vehicle was not ready for {self.cfg.command_retry_s:g} s: PX4 SITL refuses "
-                        "arming for ~35 s after boot; wait, or raise --command-retry)")
+                hint = (f" (refused for {self.cfg.command_retry_s:g} s after the vehicle reported ready "
+                        "to arm; raise --command-retry if it needs longer)")
             text = self.link.last_statustext()
             self._abort(t, f"{what} refused: {err}{hint}" + (f"; vehicle says: {text}" if text else ""),
                         status="refused" if what in ("arm", "OFFBOARD") else "link_lost")

@@ -16,14 +16,16 @@ def _f(v, fmt="{:.3f}") -> str:
 
 
 def metrics_table(summary: dict) -> Table:
+    """RMSE, steady-state offset and settling time per channel, each with its unit."""
     t = Table(title=f"{summary['mission']} / {summary['controller']} / {summary['setpoint']} "
                     "(track + hold phases)")
-    for col in ("channel", "RMSE", "SO", "settling [s]"):
+    for col in ("channel", "RMSE", "steady offset", "settling"):
         t.add_column(col, justify="right")
     for ch, m in (summary.get("metrics") or {}).items():
         if isinstance(m, dict):
-            t.add_row(f"{ch} [{UNITS.get(ch, '')}]", _f(m.get("rmse")), _f(m.get("so")),
-                      _f(m.get("settling_s"), "{:.2f}"))
+            u = UNITS.get(ch, "")
+            t.add_row(ch, f"{_f(m.get('rmse'))} {u}", f"{_f(m.get('so'))} {u}",
+                      f"{_f(m.get('settling_s'), '{:.2f}')} s")
     return t
 
 

@@ -7,15 +7,23 @@ import argparse
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
-        "compare", help="FQL-SNI vs fuzzy-SNI vs SNI vs PID on the paper's scenarios",
-        description="Run the four controllers on the nominal and/or disturbed scenario over N seeds "
-                    "(wind and exploration), print tables like the paper's Tables II/III, and write "
-                    "DIR/metrics.csv and PNG figures. --sweep reproduces the sensitivity figures.")
+        "compare", help="FQL-SNI vs fuzzy-SNI vs SNI vs PID vs FQL-stiffness on the scenarios",
+        description="Run the five controllers on scenarios over N seeds (paired: the same wind per seed "
+                    "for every controller), print tables like the paper's Tables II/III and the paired "
+                    "comparison against the fixed SNI (95 %% CI, Wilcoxon signed-rank), and write "
+                    "DIR/metrics.csv, DIR/paired.md and PNG figures. --sweep reproduces the sensitivity figures. "
+                    "Every run's record goes to DIR/runs.csv as it finishes (--resume continues a study).")
     p.add_argument("--scenario", default="both",
-                   help="nominal, disturbed, both (default) or a path to a scenario TOML file")
+                   help="nominal, disturbed, payload, motor-fault, mistuned, mistuned-heavy, turbulence, both "
+                        "(nominal + disturbed, default), all (the seven), a comma-separated list, or a "
+                        "scenario TOML path")
+    p.add_argument("--stiffness", action="append", default=[], metavar="KEY=VALUE",
+                   help="an fql-stiffness setting (offboard.control.fql_stiffness.StiffnessConfig), repeatable; "
+                        "the ablations: adapt_kappa=false, adapt_gamma=false, prior=false, windowed_reward=false, eta=0")
+    p.add_argument("--controllers", default=None,
+                   help="comma-separated subset of the controllers (default: all five)")
     p.add_argument("--seeds", type=int, default=1, help="seeds per controller (default 1)")
     p.add_argument("--duration", type=float, default=None, help="override the scenario duration (s)")
-    p.add_argument("--out", default="runs/compare", help="output directory (default runs/compare)")
     p.add_argument("--sweep", choices=("eta", "sigma", "explore"), default=None,
                    help="FQL-SNI sensitivity sweep over the learning rate, discount or exploration time")
     p.add_argument("--gains", default=None,
@@ -24,15 +32,20 @@ def add_parser(subparsers) -> None:
     p.add_argument("--fl", choices=("paper", "exact"), default="paper",
                    help="feedback linearisation: the paper's (3.1.17) (default) or ours, which also "
                         "inverts the Euler kinematics (docs/controllers.md)")
-    p.add_argument("--processes", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    from offboard.study.options import add_study_options
+
+    add_study_options(p, "runs/compare")
     p.set_defaults(func=run)
+
+
+ALL_SCENARIOS = ("nominal", "disturbed", "payload", "motor-fault", "mistuned", "mistuned-heavy", "turbulence")
 
 
 def _scenarios(arg: str, duration):
     from offboard.scenario import load_scenario
 
-    names = ("nominal", "disturbed") if arg == "both" else (arg,)
+    names = {"both": ("nominal", "disturbed"), "all": ALL_SCENARIOS}.get(arg, tuple(arg.split(",")))
     out = []
     for n in names:
         s = load_scenario(n)
@@ -40,66 +53,109 @@ def _scenarios(arg: str, duration):
     return out
 
 
+def _stiffness(items):
+    """StiffnessConfig from KEY=VALUE strings (None without any)."""
+    if not items:
+        return None
+    import dataclasses
+
+    from offboard.control.fql_stiffness import StiffnessConfig
+
+    fields = {f.name: f for f in dataclasses.fields(StiffnessConfig)}
+    kw = {}
+    for item in items:
+        key, sep, val = item.partition("=")
+        if not sep or key not in fields:
+            raise ValueError(f"--stiffness {item!r}: expected KEY=VALUE with KEY one of {', '.join(fields)}")
+        default = getattr(StiffnessConfig(), key)
+        if isinstance(default, bool):
+            if val.lower() not in ("true", "false"):
+                raise ValueError(f"--stiffness {key}: true or false, got {val!r}")
+            kw[key] = val.lower() == "true"
+        else:
+            try:
+                kw[key] = float(val)
+            except ValueError:
+                raise ValueError(f"--stiffness {key}: {val!r} is not a number") from None
+    return StiffnessConfig(**kw)
+
+
+def _plan(args, scenarios, stiff) -> list:
+    """The comparison (or --sweep) as runs of the study runner."""
+    import dataclasses
+
+    from offboard import compare as cmp
+    from offboard.study.plan import make_run
+
+    if args.sweep:
+        attr, values = cmp.SWEEPS[args.sweep]
+        return [make_run(s, "fql-sni", seed, {f"fql.{attr}": v}, args.gains, args.fl, args.duration,
+                         tag=f"{args.sweep}={v}", params={attr: v})
+                for s in scenarios for v in values for seed in range(args.seeds)]
+    overrides = {f"stiffness.{k}": v for k, v in dataclasses.asdict(stiff).items()} if stiff else {}
+    return [make_run(s, c, seed, overrides, args.gains, args.fl, args.duration)
+            for s in scenarios for c in args.kinds for seed in range(args.seeds)]
+
+
 def run(args: argparse.Namespace) -> int:
-    import time
     from pathlib import Path
 
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from offboard import compare as cmp
+    from offboard.study.options import check_study_options, fly_study
 
     console = Console()
-    if args.seeds < 1:
-        console.print("[red]--seeds must be >= 1[/red]")
+    problem = check_study_options(args) or ("--seeds must be >= 1" if args.seeds < 1 else None)
+    if problem:
+        console.print(f"[red]{problem}[/red]")
         return 2
+    kinds = tuple(args.controllers.split(",")) if args.controllers else cmp.CONTROLLERS
+    unknown = [k for k in kinds if k not in cmp.CONTROLLERS]
+    if unknown and not args.sweep:
+        console.print(f"[red]unknown controller(s) {', '.join(unknown)} (known: {', '.join(cmp.CONTROLLERS)})[/red]")
+        return 2
+    args.kinds = kinds
     try:
         scenarios = _scenarios(args.scenario, args.duration)
+        stiff = None if args.sweep else _stiffness(args.stiffness)
+        if args.gains:
+            from offboard.control.gains import load_gains
+
+            load_gains(args.gains)
+        plan = _plan(args, scenarios, stiff)
     except ValueError as exc:
         console.print(f"[red]{exc}[/red]")
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    first = min(r.seed for r in plan)
+    traces = [] if args.sweep or args.no_plots else [r.key for r in plan if r.seed == first]
+    outcome = fly_study(console, plan, out, args, traces)
+    if outcome is None:
+        return 2
+    for r in plan:
+        if outcome.records[r.key]["diverged"]:
+            console.print(f"[yellow]warning: {r.controller} diverged in {r.scenario_name} seed {r.seed} "
+                          f"{r.tag} (metrics NaN after that)[/yellow]")
     if args.sweep:
-        jobs = [j for s in scenarios for j in cmp.sweep_jobs(s, args.sweep, args.seeds, args.gains, args.fl)]
+        _report_sweep(console, plan, outcome, args, out)
     else:
-        jobs = [cmp.Job(s, c, seed, gains_path=args.gains, fl=args.fl) for s in scenarios for c in cmp.CONTROLLERS
-                for seed in range(args.seeds)]
-    if args.gains:
-        from offboard.control.gains import load_gains
-
-        try:
-            load_gains(args.gains)
-        except ValueError as exc:
-            console.print(f"[red]{exc}[/red]")
-            return 2
-    t0 = time.perf_counter()
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), console=console, transient=False) as prog:
-        task = prog.add_task("flying", total=len(jobs))
-        results = cmp.run_jobs(jobs, processes=max(1, args.processes),
-                               on_done=lambda i: prog.advance(task))
-    wall = time.perf_counter() - t0
-    for r, j in zip(results, jobs):
-        if r.diverged:
-            console.print(f"[yellow]warning: {j.controller} diverged in {j.scenario.name} seed {j.seed} "
-                          f"{j.tag} (metrics NaN after that)[/yellow]")
-    if args.sweep:
-        _report_sweep(console, results, jobs, args, out)
-    else:
-        _report_comparison(console, results, scenarios, args, out)
-    console.print(f"{len(jobs)} runs in {wall:.1f} s wall; output in {out}/")
+        _report_comparison(console, plan, outcome, scenarios, args, out)
+    console.print(f"{len(plan)} runs ({outcome.flown} flown, {outcome.reused} from {out}/runs.csv) in "
+                  f"{outcome.wall_s:.1f} s wall; output in {out}/")
     return 0
 
 
-def _report_comparison(console, results, scenarios, args, out) -> None:
+def _report_comparison(console, plan, outcome, scenarios, args, out) -> None:
     from rich.table import Table
 
     from offboard import compare as cmp
     from offboard.comparison_plots import LABELS
+    from offboard.study.report import rows_of, window_curves
 
-    rows = cmp.metric_rows(results)
-    cmp.write_metrics_csv(out / "metrics.csv", rows)
+    rows = rows_of(plan, outcome.records)
+    cmp.write_metrics_csv(out / "metrics.csv", rows, extra=("tv",) + cmp.DIAGNOSTIC_COLUMNS)
     stats = cmp.aggregate(rows)
     units = {"roll": "rad", "pitch": "rad", "yaw": "rad", "z": "m"}
     names = cmp.METRIC_NAMES
@@ -109,42 +165,48 @@ def _report_comparison(console, results, scenarios, args, out) -> None:
         t = Table(title=f"{title} [{s.name}, {args.seeds} seed(s), mean ± std]")
         t.add_column("channel")
         t.add_column("metric")
-        for c in cmp.CONTROLLERS:
+        for c in args.kinds:
             t.add_column(LABELS[c], justify="right")
         t.add_column("units")
         for ch in ("roll", "pitch", "yaw", "z"):
             for m in cmp.METRICS:
                 unit = {"settling_s": "s", "tv": cmp.U_UNITS[ch]}.get(m, units[ch])
-                t.add_row(ch, names[m], *[stats[(s.name, c, ch, m)].text() for c in cmp.CONTROLLERS],
+                t.add_row(ch, names[m], *[stats[(s.name, c, ch, m)].text() for c in args.kinds],
                           unit, end_section=(m == cmp.METRICS[-1]))
         console.print(t)
     console.print("n/s: never settled within the band (offboard/metrics.py) after the last reference event; "
                   "TV(U): total variation of the channel's U (control smoothness)")
-    (out / "tables.md").write_text(cmp.markdown_tables(stats, [s.name for s in scenarios], args.seeds))
+    (out / "tables.md").write_text(cmp.markdown_tables(stats, [s.name for s in scenarios], args.seeds, args.kinds))
+    from offboard.paired_tables import paired_markdown
+
+    paired = paired_markdown(rows, [s.name for s in scenarios], LABELS, adaptive=cmp.ADAPTIVE)
+    (out / "paired.md").write_text(paired)
+    from rich.markdown import Markdown
+
+    console.print(Markdown(paired))
     if not args.no_plots:
         from offboard import comparison_plots as plots
 
         plots.membership_figure(out / "membership.png")
         for s in scenarios:
-            rs = [r for r in results if r.scenario == s.name]
+            rs = [outcome.traces[r.key] for r in plan if r.key in outcome.traces and r.scenario_name == s.name]
             plots.tracking_figure(rs, out / f"tracking_{s.name}.png")
             plots.controls_figure(rs, out / f"controls_{s.name}.png")
             plots.gains_figure(rs, out / f"gains_{s.name}.png")
+            curves, events, n_seeds = window_curves(plan, outcome.records, s.name)
+            plots.windowed_curves_figure(curves, events, n_seeds, s.name, out / f"rmse_windows_{s.name}.png")
             if s.wind is not None:
                 plots.wind_figure(rs[0], out / f"wind_{s.name}.png")
 
 
-def _report_sweep(console, results, jobs, args, out) -> None:
+def _report_sweep(console, plan, outcome, args, out) -> None:
     from rich.table import Table
 
     from offboard import compare as cmp
+    from offboard.study.report import rows_of
 
     attr, values = cmp.SWEEPS[args.sweep]
-    rows = []
-    for r, j in zip(results, jobs):
-        for row in cmp.metric_rows([r]):
-            row["param"] = j.tag
-            rows.append(row)
+    rows = rows_of(plan, outcome.records)
     cmp.write_metrics_csv(out / f"sweep_{args.sweep}.csv", rows, extra=("param",))
     md = []
     for scen in dict.fromkeys(r["scenario"] for r in rows):

@@ -14,6 +14,8 @@ BUILTIN_PARAMS = {"COM_OBL_RC_ACT": 4}
 
 
 def add_parser(subparsers) -> None:
+    from offboard.commands._mocap_options import POSE_HELP
+
     p = subparsers.add_parser(
         "fly", help="fly a mission (built-in simulator unless --connect)",
         description="Fly a mission with the offboard agent. With no --connect the built-in "
@@ -23,13 +25,14 @@ def add_parser(subparsers) -> None:
                         f"(default {DEFAULT_MISSION})")
     p.add_argument("--connect", metavar="URL", default=None,
                    help="vehicle link, e.g. udpin://0.0.0.0:14540 (PX4 SITL); default: built-in simulator")
-    p.add_argument("--controller", choices=("fql-sni", "fuzzy-sni", "sni", "pid"), default=None,
+    p.add_argument("--controller", choices=("fql-sni", "fuzzy-sni", "sni", "pid", "fql-stiffness"), default=None,
                    help="tracking controller (default: the mission's)")
     p.add_argument("--setpoint", choices=("attitude", "rates"), default=None,
                    help="attitude quaternion + thrust, or body rates + thrust (default: the mission's)")
     p.add_argument("--pose", default=None, metavar="SOURCE",
                    help="mocap (simulator stream) | mocap:URL | mocap-local:URL | vehicle | "
-                        "plugin:module:factory (default: mocap with the simulator, vehicle with --connect)")
+                        "plugin:module:factory (default: mocap with the simulator, vehicle with --connect), "
+                        + POSE_HELP)
     p.add_argument("--speed", type=float, default=None,
                    help=f"simulation speed factor (default {DEFAULT_SIM_SPEED:g} for the built-in "
                         "simulator, 1 with --connect: match PX4_SIM_SPEED_FACTOR)")
@@ -44,9 +47,25 @@ def add_parser(subparsers) -> None:
                    help="scale the duration of track and hold phases (default 1; shorter test flights)")
     p.add_argument("--hover-thrust", type=float, default=None,
                    help="normalised hover thrust to start from (default: read MPC_THR_HOVER)")
+    p.add_argument("--ready-timeout", type=float, default=90.0, metavar="S",
+                   help="seconds to wait for the vehicle to be ready to arm (HEARTBEAT, SYS_STATUS pre-arm "
+                        "bit, attitude estimate; PX4 SITL takes ~36 s after boot), with a progress line (default 90)")
     p.add_argument("--command-retry", type=float, default=8.0, metavar="S",
-                   help="vehicle seconds to keep asking for OFFBOARD/arming while the vehicle is not ready "
-                        "(default 8; PX4 SITL refuses arming for ~35 s after boot)")
+                   help="vehicle seconds to keep asking for OFFBOARD/arming once the vehicle is ready (default 8)")
+    p.add_argument("--gains", metavar="FILE", default=None,
+                   help="gains file to fly (default: the packaged gains.toml; `fqlsni tune --identify --out FILE` "
+                        "writes one for your vehicle)")
+    p.add_argument("--drag-per-s", default=None, metavar="X|auto", type=_drag_arg,
+                   help="linear translational drag per unit mass (1/s) the feedback linearisation "
+                        "cancels; auto reads SIH_KDV / SIH_MASS from a PX4 SIH vehicle (1.0 /s), 0 "
+                        "without them (default: auto with --connect, 0 for the built-in simulator, "
+                        "whose model has none)")
+    p.add_argument("--no-accel-bias", action="store_true",
+                   help="no horizontal acceleration-bias feed-forward (docs/agent.md; for comparison)")
+    p.add_argument("--accel-bias-tau-s", type=float, default=None, metavar="S",
+                   help="time constant of the horizontal acceleration-bias estimate, > 0 (default 1 s "
+                        "with --pose vehicle, whose estimate is filtered; 2 s with motion-capture poses; "
+                        "docs/agent.md)")
     p.add_argument("--mocap-sysid", type=int, default=None, metavar="N",
                    help="MAVLink system id of the motion-capture sender (default: the first sender's, then pinned)")
     p.add_argument("--mocap-compid", type=int, default=None, metavar="N",
@@ -66,6 +85,8 @@ def add_parser(subparsers) -> None:
                    help="arm even when the vehicle's offboard-loss action would not land it without the agent")
     p.add_argument("--no-live", action="store_true", help="no live display (also when not a terminal)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    from offboard.commands._mocap_options import add_mocap_arguments
+    add_mocap_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -96,6 +117,7 @@ def run(args) -> int:
     from rich.console import Console
 
     from offboard.agent import Agent, AgentConfig
+    from offboard.agent.accel_bias import AccelBiasConfig
     from offboard.agent.verdict import EXIT_CODES
     from offboard.agent.pose_sources import open_pose_source
     from offboard.commands._fly_view import LiveView, metrics_table
@@ -125,6 +147,9 @@ def run(args) -> int:
     if not (math.isfinite(args.command_retry) and 0 < args.command_retry <= 600):
         console.print("[red]--command-retry must be in (0, 600] s[/]")
         return EXIT_CODES["bad_input"]
+    if not (math.isfinite(args.ready_timeout) and 0 < args.ready_timeout <= 3600):
+        console.print("[red]--ready-timeout must be in (0, 3600] s[/]")
+        return EXIT_CODES["bad_input"]
     try:
         vehicle = PAPER_VEHICLE if mission.vehicle == "paper" else load_vehicle(
             mission.vehicle if mission.vehicle.endswith(".toml") else
@@ -138,6 +163,13 @@ def run(args) -> int:
             read_key_file(args.signing_key)  # a bad key file is bad input, before anything starts
         except (SigningKeyError, OSError) as exc:
             console.print(f"[red]signing key error:[/] {exc}")
+            return EXIT_CODES["bad_input"]
+    if args.gains is not None:
+        from offboard.control.gains import load_gains
+        try:
+            load_gains(args.gains)  # a bad gains file is bad input, before anything starts
+        except (ValueError, OSError) as exc:
+            console.print(f"[red]gains error:[/] {exc}")
             return EXIT_CODES["bad_input"]
     log_dir = Path(args.log) if args.log else _default_log_dir(mission.name, controller)
     pose_spec = args.pose or ("mocap" if builtin else "vehicle")
@@ -177,8 +209,9 @@ def run(args) -> int:
         try:
             mocap_signed = args.mocap_signed or (builtin and args.signing_key is not None
                                                  and pose_spec.startswith("mocap"))
+            from offboard.commands._mocap_options import mocap_config
             pose = open_pose_source(pose_spec, link, mocap_url, sysid=args.mocap_sysid, compid=args.mocap_compid,
-                                    signed=mocap_signed)
+                                    signed=mocap_signed, mocap=mocap_config(args))
         except (ValueError, OSError) as exc:
             console.print(f"[red]pose source error:[/] {exc}")
             return EXIT_CODES["bad_input"]
@@ -187,11 +220,15 @@ def run(args) -> int:
                            forward_pose=getattr(pose, "forwards_to_vehicle", True),
                            mass_kg=vehicle.mass_kg, g_m_s2=vehicle.g_m_s2,
                            hover_thrust_norm=args.hover_thrust, seed=args.seed,
-                           command_retry_s=args.command_retry,
+                           drag_per_s=_drag(args.drag_per_s, builtin),
+                           command_retry_s=args.command_retry, ready_timeout_s=args.ready_timeout,
+                           accel_bias=_accel_bias_config(args, pose_spec),
+                           gains_path=args.gains,
                            offboard_loss="set_land" if args.offboard_loss_land else
                            "allow" if args.allow_unsafe_offboard_loss else "check",
                            own_position=pose_spec == "vehicle")
         agent = Agent(link, pose, mission, acfg, log_dir, vehicle_label=label)
+        agent.notify = lambda text: console.print(f"  {text}")
         console.print(f"flying [bold]{mission.name}[/] ({mission.duration_s:.0f} s) with "
                       f"[bold]{controller}[/], {setpoint} setpoints, pose {pose_spec}, {label}")
         console.print(f"log: {log_dir}")
@@ -245,3 +282,48 @@ def run(args) -> int:
         console.print(f"  rejected input: {rej}")
     code = summary.get("exit_code")
     return EXIT_CODES["crashed"] if code is None else int(code)
+
+
+
+def _drag_arg(text: str) -> float | str:
+    """argparse type of --drag-per-s: a number in [0, 10] (1/s) or 'auto'."""
+    import argparse
+    if text == "auto":
+        return text
+    try:
+        drag = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number (1/s) or auto, got {text!r}") from None
+    if not 0.0 <= drag <= 10.0:
+        raise argparse.ArgumentTypeError(f"{drag} is outside [0, 10] 1/s")
+    return drag
+
+
+def _drag(value: float | str | None, builtin: bool) -> float | None:
+    """The agent's drag_per_s: the given number; None (read from the vehicle) for auto, and by
+    default with --connect; 0 for the built-in simulator, whose model has no drag."""
+    if value is None:
+        return 0.0 if builtin else None
+    return None if value == "auto" else value
+
+
+VEHICLE_POSE_BIAS_TAU_S = 1.0
+
+
+def _accel_bias_config(args, pose_spec: str):
+    """The bias estimate's configuration from --no-accel-bias / --accel-bias-tau-s / --pose.
+
+    Default time constant: ``VEHICLE_POSE_BIAS_TAU_S`` when the poses are the vehicle's own
+    estimate (EKF2-filtered: PX4 SIH `square` y RMSE 0.056 / 0.063 m at 2 s, 0.048 / 0.045 m at
+    1 s, sni / fql-sni), else AccelBiasConfig's 2 s (raw motion-capture poses, differentiated
+    twice: at 1 s a clean built-in flight's x RMSE doubled, 0.009 -> 0.019 m)."""
+    import math
+
+    from offboard.agent.accel_bias import AccelBiasConfig
+
+    tau = args.accel_bias_tau_s
+    if tau is None:
+        tau = VEHICLE_POSE_BIAS_TAU_S if pose_spec == "vehicle" else AccelBiasConfig.tau_s
+    if not (math.isfinite(tau) and tau > 0):
+        raise SystemExit(f"fqlsni fly: --accel-bias-tau-s must be a number > 0, got {tau!r}")
+    return AccelBiasConfig(enabled=not args.no_accel_bias, tau_s=tau)

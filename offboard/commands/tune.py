@@ -27,6 +27,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--kappa", type=float, default=None,
                    help="fix kappa = beta - gamma (1.0 is the paper's beta = gamma + 1) instead of tuning it; "
                         "use with --out for an experiment, the packaged file keeps kappa tuned")
+    p.add_argument("--vehicle", default=None, metavar="TOML",
+                   help="tune for this vehicle (simulator.params fields, e.g. the `mistuned` scenario's "
+                        "offboard/scenarios/mistuned/vehicle.toml) instead of the paper's; needs --out")
     p.add_argument("--channels", default=None, help="comma-separated subset to print (all are tuned)")
     p.add_argument("--inner-loop", default=None, metavar="TOML",
                    help="identified inner-loop model to tune the agent's channels on (default: the "
@@ -42,6 +45,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--speed", type=float, default=None, help="--identify: simulation speed factor")
     p.add_argument("--logs", default=None, metavar="DIR",
                    help="--identify: where the identification flights log (default runs/ident-<timestamp>)")
+    p.add_argument("--offboard-loss-land", action="store_true",
+                   help="--identify: let the flights set COM_OBL_RC_ACT = 4 (Land) first, as `fqlsni fly "
+                        "--offboard-loss-land` (PX4's default 0 is refused)")
     p.set_defaults(func=run)
 
 
@@ -60,17 +66,20 @@ counted from the pose's capture time; fit_quality = 1 - SSE/SST."""
 
 
 def tune_document(pid_on: str = "plant", progress=None, kappa_fixed: float | None = None,
-                  inner_loop=None) -> dict:
-    """Tune all channels; returns the gains.toml document (dict)."""
+                  inner_loop=None, vehicle=None, vehicle_name: str = "nominal VehicleParams()") -> dict:
+    """Tune all channels (for ``vehicle``, default the paper's); returns the gains.toml document."""
     from offboard.control.channels import ALL_CHANNELS, U_CHANNELS, channel_specs
     from offboard.control.tuning import CONTROL_DT_S, TUNING_SEED, tune_channel
 
-    specs = channel_specs(inner_loop=inner_loop)
+    specs = channel_specs(vehicle, inner_loop=inner_loop)
     relay = None
     if pid_on == "plant":
-        from offboard.compare import relay_on_plant as relay
+        import functools
+
+        from offboard.compare import relay_on_plant
+        relay = functools.partial(relay_on_plant, vehicle=vehicle) if vehicle is not None else relay_on_plant
     doc: dict = {"meta": {"generator": "fqlsni tune", "control_rate_hz": 1.0 / CONTROL_DT_S,
-                          "tuning_seed": TUNING_SEED, "vehicle": "nominal VehicleParams()",
+                          "tuning_seed": TUNING_SEED, "vehicle": vehicle_name,
                           "pid_relay": pid_on, "kappa": "tuned" if kappa_fixed is None else kappa_fixed,
                           "inner_loop": specs["x"].model_source}}
     for ch in ALL_CHANNELS:
@@ -82,7 +91,7 @@ def tune_document(pid_on: str = "plant", progress=None, kappa_fixed: float | Non
 
 
 def write_gains_file(out=None, pid_on: str = "plant", console=None, kappa_fixed: float | None = None,
-                     inner_loop=None) -> tuple:
+                     inner_loop=None, vehicle_file=None) -> tuple:
     """Tune and write gains.toml (default: the packaged file); returns (path, doc)."""
     from pathlib import Path
 
@@ -90,7 +99,12 @@ def write_gains_file(out=None, pid_on: str = "plant", console=None, kappa_fixed:
 
     path = Path(out) if out else DEFAULT_GAINS_PATH
     report = (lambda ch: console.print(f"tuned {ch}")) if console is not None else None
-    doc = tune_document(pid_on, progress=report, kappa_fixed=kappa_fixed, inner_loop=inner_loop)
+    vehicle = None
+    if vehicle_file is not None:
+        from simulator.params import load_vehicle
+        vehicle = load_vehicle(vehicle_file)
+    doc = tune_document(pid_on, progress=report, kappa_fixed=kappa_fixed, inner_loop=inner_loop, vehicle=vehicle,
+                        vehicle_name=str(vehicle_file) if vehicle_file else "nominal VehicleParams()")
     text = dump_gains(doc, HEADER)
     import tomllib
 
@@ -101,7 +115,8 @@ def write_gains_file(out=None, pid_on: str = "plant", console=None, kappa_fixed:
 
 
 def identification_logs(from_logs, logs_dir, connect: str | None = None,
-                        pose: str | None = None, speed: float | None = None) -> tuple:
+                        pose: str | None = None, speed: float | None = None,
+                        fly_options: tuple = ()) -> tuple:
     """(attitude log dir, rates log dir, source text): the given logs, or two new
     identification flights under logs_dir (default runs/ident-<timestamp>)."""
     if from_logs:
@@ -112,12 +127,12 @@ def identification_logs(from_logs, logs_dir, connect: str | None = None,
 
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     root = Path(logs_dir) if logs_dir else Path("runs") / f"ident-{stamp}"
-    att, rates = identification_flights(root, connect, pose, speed)
+    att, rates = identification_flights(root, connect, pose, speed, fly_options)
     return att, rates, f"{connect or 'built-in simulator'}, flights {att}, {rates}"
 
 
 def identification_flights(log_root, connect: str | None = None, pose: str | None = None,
-                           speed: float | None = None) -> tuple:
+                           speed: float | None = None, fly_options: tuple = ()) -> tuple:
     """Fly the two identification missions with `fqlsni fly` (controller sni); returns the
     two log directories. Raises RuntimeError if a flight does not complete."""
     from pathlib import Path
@@ -136,6 +151,7 @@ def identification_flights(log_root, connect: str | None = None, pose: str | Non
             argv += ["--pose", pose]
         if speed is not None:
             argv += ["--speed", str(speed)]
+        argv += list(fly_options)
         if main(argv) != 0:
             raise RuntimeError(f"identification flight `{' '.join(argv)}` did not complete (see {d})")
         dirs.append(d)
@@ -179,13 +195,17 @@ def run(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     console = Console()
+    if args.vehicle is not None and not args.out:
+        console.print("[red]--vehicle writes the gains of another vehicle: give --out PATH[/red]")
+        return 2
     if args.kappa is not None and not args.out:
         console.print("[red]--kappa writes an experimental gains file: give --out PATH[/red]")
         return 2
     if args.identify or args.identify_from:
         try:
             att, rates, source = identification_logs(args.identify_from, args.logs, args.connect,
-                                                     args.pose, args.speed)
+                                                     args.pose, args.speed,
+                                                     ("--offboard-loss-land",) if args.offboard_loss_land else ())
             path, model = write_inner_loop(att, rates, source, args.inner_loop)
         except (RuntimeError, ValueError, OSError) as exc:
             console.print(f"[red]identification failed: {exc}[/red]")
@@ -196,7 +216,7 @@ def run(args: argparse.Namespace) -> int:
         inner = args.inner_loop
     try:
         path, doc = write_gains_file(args.out, pid_on=args.pid_on, console=console, kappa_fixed=args.kappa,
-                                     inner_loop=inner)
+                                     inner_loop=inner, vehicle_file=args.vehicle)
     except ValueError as exc:
         console.print(f"[red]{exc}[/red]")
         return 2

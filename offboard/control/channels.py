@@ -78,7 +78,11 @@ class ChannelSpec:
     lead_s: float = 0.0  # lead (lead_s s + 1) in front of the lag (the rates-mode rate command)
     overshoot_penalty: float = U_OVERSHOOT_PENALTY  # weight of max(0, OS - max_overshoot)^2
     min_phase_margin_deg: float = 0.0  # 0: no phase-margin requirement
-    zn_rule: str = "classic"  # Ziegler-Nichols PID rule: classic | no-overshoot | best (tuning.best_zn_rule)
+    zn_rule: str = "classic"  # Ziegler-Nichols PID rule: classic | no-overshoot | tyreus-luyben | best (tuning.best_zn_rule)
+    # the rows zn_rule = "best" chooses from. x, y, h: the Z-N rows only; Tyreus-Luyben's
+    # integral (Ti = 2.2 Tu, ~6x weaker) would remove a steady bias ~6x slower, and the PID has no
+    # bias observer beside it (their mission-leg overshoot differs by < 0.5 % between the rows)
+    zn_candidates: tuple[str, ...] = ("classic", "no-overshoot")
     ramp_s: float = 0.0  # > 0: also require <= ramp_max_overshoot after a move of `step` over ramp_s
     ramp_max_overshoot: float | None = None  # None: max_overshoot
     # the move is minimum jerk and its r'' is fed forward through the model (the agent's law
@@ -128,5 +132,6 @@ def channel_specs(params: VehicleParams | None = None, authority: float = 0.6,
         specs[name] = ChannelSpec(name, "rad", f.lag_s, v_lim, step, 0.10, effort_weight=0.02, noise_std=2e-3,
                                   gain=f.gain, delay_s=f.delay_s, lead_s=f.lag_s,
                                   min_phase_margin_deg=AGENT_MIN_PHASE_MARGIN_DEG, zn_rule="best",
+                                  zn_candidates=("classic", "no-overshoot", "tyreus-luyben"),
                                   model_source=il.source)
     return specs

@@ -29,17 +29,23 @@ class FQLSNIController(AdaptedSNIMixin):
         self.agent = FuzzyQAgent(cfg, seed=seed)
         self.input_guard = InputGuard()
         self._a = (0.0, 0.0)
+        self.abs_action_sum = 0.0  # sum of |a_gamma| (%), for the diagnostics only
+        self.steps = 0
 
     def reset(self) -> None:
         self.sni.reset()
         self.agent.reset()
         self._a = (0.0, 0.0)
+        self.abs_action_sum = 0.0
+        self.steps = 0
 
     def update(self, error: float, dt_s: float) -> float:
         if self.input_guard.bad(error, dt_s):
             return 0.0
         a_gamma, a_tau = self.agent.step(error, dt_s)
         self._a = (a_gamma, a_tau)
+        self.abs_action_sum += abs(a_gamma)
+        self.steps += 1
         s = self.sni
         if self.cfg.apply == "initial":
             g0, t0 = s.initial.gamma, s.initial.tau_s

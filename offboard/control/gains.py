@@ -1,8 +1,11 @@
 """``offboard/config/gains.toml``: the tuned gains of every channel (written by ``fqlsni tune``).
 
 One table per channel with sub-tables ``sni`` (gamma, tau_s, kappa, guard_span,
-kappa_margin), ``pid`` (kp, ki, kd, n_filter and the relay results ku, tu_s, k_v) and
-``limits`` (v_limit, e_scale). Reading validates every number and names the file and key
+kappa_margin), ``pid`` (kp, ki, kd, n_filter and the relay results ku, tu_s, k_v),
+``limits`` (v_limit, e_scale) and ``guard`` (the NI guard box every learner's gain request is
+projected into: gamma_min/max, tau_min_s/max_s, kappa_min/max, and the phase-margin floor
+every point of it keeps, ``phase_margin_floor_deg``; ``guard_box.py``; files without it get the box
+of guard_span and kappa_margin with no upper bound on kappa). Reading validates every number and names the file and key
 on error; the file is generated, never typed by hand.
 """
 
@@ -35,6 +38,7 @@ class ChannelGains:
     extra: dict
     lead_s: float = 0.0  # rate-command lead the channel was tuned with (rates-mode channels)  # tuning provenance (cost, ku, tu_s, k_v ...), for logs and docs
     ff_preview_s: float = 0.0  # reference feed-forward preview the channel was tuned with (x, y, h)
+    guard_pm_floor_deg: float = -math.inf  # phase margin every point of the guard box keeps (-inf: none declared)
 
 
 def _num(table: dict, key: str, where: str) -> float:
@@ -64,6 +68,12 @@ def parse_gains(data: dict, source: str = "gains") -> dict[str, ChannelGains]:
             sni = SNIGains(_num(s, "gamma", w), _num(s, "tau_s", w), _num(s, "kappa", w))
             guard = NIGuard.around(sni.gamma, sni.tau_s, sni.kappa, span=_num(s, "guard_span", w),
                                    kappa_margin=_num(s, "kappa_margin", w))
+            pm_floor = -math.inf
+            if isinstance(t.get("guard"), dict):
+                w = f"{source} [{ch}.guard]"
+                guard = _guard(t["guard"], sni, w)
+                if "phase_margin_floor_deg" in t["guard"]:
+                    pm_floor = _num(t["guard"], "phase_margin_floor_deg", w)
             w = f"{source} [{ch}.pid]"
             pid = PIDGains(_num(p, "kp", w), _num(p, "ki", w), _num(p, "kd", w), _num(p, "n_filter", w))
             w = f"{source} [{ch}.limits]"
@@ -80,8 +90,19 @@ def parse_gains(data: dict, source: str = "gains") -> dict[str, ChannelGains]:
             msg = str(exc)
             raise ValueError(msg if msg.startswith(source) else f"{w}: {msg}") from exc
         extra = {k: v for k, v in {**s, **p}.items() if isinstance(v, (int, float))}
-        out[ch] = ChannelGains(ch, sni, guard, pid, v_limit, e_scale, extra, lead_s, preview)
+        out[ch] = ChannelGains(ch, sni, guard, pid, v_limit, e_scale, extra, lead_s, preview, pm_floor)
     return out
+
+
+GUARD_KEYS = ("gamma_min", "gamma_max", "tau_min_s", "tau_max_s", "kappa_min", "kappa_max")
+
+
+def _guard(table: dict, sni: SNIGains, where: str) -> NIGuard:
+    """The declared box; it must hold the initial gains (a learner starts inside it)."""
+    guard = NIGuard(*(_num(table, k, where) for k in GUARD_KEYS))
+    if not guard.contains(sni.gamma, sni.tau_s, sni.beta):
+        raise ValueError(f"{where}: the box does not contain the initial gains {sni}")
+    return guard
 
 
 @lru_cache(maxsize=8)

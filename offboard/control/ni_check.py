@@ -130,8 +130,9 @@ class NIGuard:
     """Safe box for the adapted SNI gains (projection, eq. dc:gain2 with margins).
 
     gamma in [gamma_min, gamma_max] with gamma_min > 0; tau in [tau_min_s, tau_max_s] with
-    tau_min_s > 0; and beta - gamma >= kappa_min > 0. A non-finite request keeps the
-    last safe value. ``projections`` is not stored here (the guard is immutable); the
+    tau_min_s > 0; and kappa = beta - gamma in [kappa_min, kappa_max], kappa_min > 0
+    (kappa_max = inf: no upper bound, the box of the gains files before the [ch.guard] table).
+    A non-finite request keeps the last safe value. ``projections`` is not stored here (the guard is immutable); the
     controller counts them.
     """
 
@@ -140,8 +141,11 @@ class NIGuard:
     tau_min_s: float
     tau_max_s: float
     kappa_min: float
+    kappa_max: float = math.inf
 
     def __post_init__(self) -> None:
+        if not (self.kappa_max >= self.kappa_min):  # also rejects NaN
+            raise ValueError(f"NI guard needs kappa_max >= kappa_min, got {self.kappa_max}, {self.kappa_min}")
         vals = (self.gamma_min, self.gamma_max, self.tau_min_s, self.tau_max_s, self.kappa_min)
         if not all(math.isfinite(v) for v in vals):
             raise ValueError(f"NI guard bounds must be finite: {vals}")
@@ -168,10 +172,11 @@ class NIGuard:
         k = kappa if math.isfinite(kappa) else last[2]
         g = min(max(g, self.gamma_min), self.gamma_max)
         t = min(max(t, self.tau_min_s), self.tau_max_s)
-        k = max(k, self.kappa_min)
+        k = min(max(k, self.kappa_min), self.kappa_max)
         return g, t, k
 
     def contains(self, gamma: float, tau_s: float, beta: float) -> bool:
         """True if the gains satisfy the box (and hence tau > 0, gamma > 0, beta > gamma)."""
+        k = beta - gamma
         return (self.gamma_min <= gamma <= self.gamma_max and self.tau_min_s <= tau_s <= self.tau_max_s
-                and beta - gamma >= self.kappa_min * (1.0 - 1e-12))
+                and self.kappa_min * (1.0 - 1e-12) <= k <= self.kappa_max * (1.0 + 1e-12))

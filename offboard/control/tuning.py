@@ -56,6 +56,7 @@ GUARD_SPAN = 1.5  # gamma, tau may be adapted within [x0 / 1.5, 1.5 x0]
 MIN_DECAY_FRACTION = 0.1  # every corner of that box must decay at least at 0.1 p0 (1/s)
 KAPPA_MARGIN = 0.75  # the guard keeps beta - gamma >= 0.75 kappa0 (fuzzy-SNI schedules 0.75..1.25)
 TAU_MIN_STEPS = 2.0  # tau >= 2 dt: below that the low-pass part stops being one
+# The [ch.guard] box every learner is held in: offboard/control/guard_box.py.
 
 
 def delay_steps(spec: ChannelSpec, dt_s: float = CONTROL_DT_S) -> int:
@@ -479,9 +480,13 @@ def model_step_overshoot(controller, spec: ChannelSpec, dt_s: float = CONTROL_DT
 
 
 def best_zn_rule(relay: RelayResult, k_v: float, spec: ChannelSpec, dt_s: float = CONTROL_DT_S) -> str:
-    """``zn_rule = "best"``: the row of the Z-N table (classic, no-overshoot) that best meets
-    the channel's requirement on its tuning model: the smaller overshoot after the mission
-    move (``ramp_s`` > 0), else the larger phase margin."""
+    """``zn_rule = "best"``: the row of the relay-tuning table (``spec.zn_candidates`` of Z-N
+    classic, Z-N no-overshoot, Tyreus-Luyben) that best meets the channel's requirement on its tuning model: the smaller
+    overshoot after the mission move (``ramp_s`` > 0: x, y, h), else (the rates-mode channels)
+    the smaller miss of both requirements, (PM deficit / required PM)^2 + (step overshoot
+    beyond ``max_overshoot``)^2. No row meets 45 deg on the rate loops (Z-N's Ti = Tu/2 costs
+    the phase): by phase margin alone Z-N no-overshoot won (37 deg) with a 56 % step overshoot,
+    which oscillated on PX4 SIH; Tyreus-Luyben has 32 deg and 28 %."""
     from offboard.control.pid import PIDController
     from offboard.control.ziegler_nichols import ZN_RULES
 
@@ -492,9 +497,16 @@ def best_zn_rule(relay: RelayResult, k_v: float, spec: ChannelSpec, dt_s: float 
             rec = ramp_response(PIDController(pg, v_limit=spec.v_limit), LinearChannelModel(spec, dt_s),
                                 spec.step, spec.ramp_s, dur, dt_s, spec.ramp_feedforward)
             return ramp_cost(*rec, spec)[1]
-        return -pid_margins(pg, spec, dt_s).phase_margin_deg
+        pm_req = spec.min_phase_margin_deg
+        pm_miss = max(0.0, pm_req - pid_margins(pg, spec, dt_s).phase_margin_deg) / pm_req if pm_req > 0 else 0.0
+        os_miss = max(0.0, model_step_overshoot(PIDController(pg, v_limit=spec.v_limit), spec, dt_s)
+                      - spec.max_overshoot)
+        return pm_miss ** 2 + os_miss ** 2
 
-    return min(ZN_RULES, key=score)
+    unknown = [r for r in spec.zn_candidates if r not in ZN_RULES]
+    if unknown or not spec.zn_candidates:
+        raise ValueError(f"{spec.name}: zn_candidates {spec.zn_candidates!r} must be rows of {sorted(ZN_RULES)}")
+    return min(spec.zn_candidates, key=score)
 
 
 def tune_channel(spec: ChannelSpec, dt_s: float = CONTROL_DT_S, pid_relay=None,
@@ -511,6 +523,7 @@ def tune_channel(spec: ChannelSpec, dt_s: float = CONTROL_DT_S, pid_relay=None,
     rule = spec.zn_rule if spec.zn_rule != "best" else best_zn_rule(relay, k_v, spec, dt_s)
     pg = zn_pid(relay.ku, relay.tu_s, extra_kd=k_v, rule=rule)
     g = sni.gains
+    from offboard.control.guard_box import guard_box
     from offboard.control.pid import PIDController
 
     sm, pm = sni_margins(g, spec, dt_s), pid_margins(pg, spec, dt_s)
@@ -543,4 +556,5 @@ def tune_channel(spec: ChannelSpec, dt_s: float = CONTROL_DT_S, pid_relay=None,
                    **({"ramp_max_overshoot": spec.ramp_max_overshoot, "ramp_feedforward": True,
                        "ff_preview_s": ff_preview_s(spec, dt_s)} if spec.ramp_feedforward else {}),
                    "model": spec.model_source},
+        "guard": guard_box(g, spec, sm.phase_margin_deg, dt_s),
     }

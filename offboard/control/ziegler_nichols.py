@@ -81,13 +81,17 @@ def relay_experiment(plant_step: Callable[[float], float], dt_s: float, relay_am
 ZN_RULES = {  # (kp / Ku, Ti / Tu, Td / Tu)
     "classic": (0.6, 0.5, 0.125),
     "no-overshoot": (0.2, 0.5, 1.0 / 3.0),  # the Z-N table's "no overshoot" PID row
+    # the relay-feedback (ATV) rule of Tyreus & Luyben (1992): kp = Ku/2.2, Ti = 2.2 Tu, Td = Tu/6.3,
+    # far less integral action for loops that Z-N's Ti = Tu/2 makes oscillatory
+    "tyreus-luyben": (1.0 / 2.2, 2.2, 1.0 / 6.3),
 }
 
 
 def zn_pid(ku: float, tu_s: float, extra_kd: float = 0.0, rule: str = "classic") -> PIDGains:
     """Z-N PID from Ku, Tu (+ folded rate damping in kd).
 
-    classic: kp = 0.6 Ku, Ti = Tu/2, Td = Tu/8; no-overshoot: kp = 0.2 Ku, Ti = Tu/2, Td = Tu/3.
+    classic: kp = 0.6 Ku, Ti = Tu/2, Td = Tu/8; no-overshoot: kp = 0.2 Ku, Ti = Tu/2, Td = Tu/3;
+    tyreus-luyben: kp = Ku/2.2, Ti = 2.2 Tu, Td = Tu/6.3.
     """
     if not (ku > 0 and tu_s > 0 and math.isfinite(ku) and math.isfinite(tu_s)):
         raise ValueError(f"Z-N needs finite Ku > 0 and Tu > 0, got {ku}, {tu_s}")

@@ -73,7 +73,7 @@ def evaluate_compute(obs: ComputeObservation, th: ComputeThresholds) -> list[Che
     names = ("compute.controller", "compute.loop_jitter", "compute.missed_periods")
     if obs.error or not obs.compute_ms or not obs.loop_periods_ms or not obs.loop_lateness_ms:
         why = obs.error or "nothing measured"
-        return [Check(n, Status.FAIL, "n/a", "", why) for n in names]
+        return [Check(n, Status.FAIL, "not measured", "", why) for n in names]
     p50, p99 = percentile(obs.compute_ms, 50), percentile(obs.compute_ms, 99)
     nominal_ms = 1e3 / obs.loop_rate_hz
     periods = np.asarray(obs.loop_periods_ms)
@@ -97,8 +97,8 @@ def evaluate_compute(obs: ComputeObservation, th: ComputeThresholds) -> list[Che
         Check("compute.missed_periods",
               Status.PASS if missed == 0 else
               Status.FAIL if frac > th.missed_fail_fraction else Status.WARN,
-              f"{missed} of {lateness.size}",
-              f"0 PASS, > {th.missed_fail_fraction:.0%} FAIL",
+              f"{missed} of {lateness.size} periods",
+              f"0 periods PASS, > {th.missed_fail_fraction:.0%} FAIL",
               f"iterations starting more than a period ({nominal_ms:g} ms) after their "
               f"deadline; max lateness {float(np.max(lateness)):.1f} ms"),
     ]

@@ -26,7 +26,7 @@ def evaluate_link(obs: LinkObservation, th: LinkThresholds) -> list[Check]:
     rate = stats.rate_hz / k  # in the vehicle's clock (a simulator may run K x real time)
     window_s = obs.window_end_local_s - obs.window_start_local_s
     if len(times) < 2:
-        checks.append(Check("link.heartbeat_rate", Status.FAIL, f"{len(times)} in {window_s:.1f} s",
+        checks.append(Check("link.heartbeat_rate", Status.FAIL, f"{len(times)} HEARTBEATs in {window_s:.1f} s",
                             f">= {th.heartbeat_min_rate_hz:g} Hz",
                             f"fewer than two HEARTBEATs from component {th.autopilot_component}"
                             " of the vehicle: the rate cannot be measured"))
@@ -76,7 +76,7 @@ def _version(obs: LinkObservation, th: LinkThresholds) -> Check:
         return Check("link.mavlink_version", Status.PASS, "MAVLink 2", "MAVLink 2",
                      f"all {v2} packets are MAVLink 2")
     status = Status.FAIL if th.mavlink1 == "fail" else Status.WARN
-    return Check("link.mavlink_version", status, f"MAVLink 1 in {v1}/{total}", "MAVLink 2",
+    return Check("link.mavlink_version", status, f"MAVLink 1 in {v1} of {total} packets", "MAVLink 2",
                  "MAVLink 1 packets seen: ODOMETRY extensions and signing need MAVLink 2 "
                  "(PX4: MAV_PROTO_VER 2)")
 
@@ -88,7 +88,7 @@ def _signing(obs: LinkObservation, th: LinkThresholds) -> Check:
         return Check("link.signing", Status.PASS, "on", f"off -> {th.signing_off.upper()}",
                      f"all {total} packets signed")
     if signed:
-        return Check("link.signing", Status.WARN, f"partial {signed}/{total}",
+        return Check("link.signing", Status.WARN, f"partial: {signed} of {total} packets",
                      f"off -> {th.signing_off.upper()}",
                      "some packets unsigned: signing is not enforced on this link")
     status = {"pass": Status.PASS, "warn": Status.WARN, "fail": Status.FAIL}[th.signing_off]

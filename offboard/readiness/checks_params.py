@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 
 from .observations import BatteryObservation
-from .result import Check, Status, fmt
+from .result import Check, Status, fmt, not_applicable
 from .thresholds import ParamThresholds
 
 PARAMS_READ = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_RC_IN_MODE", "EKF2_EV_CTRL",
@@ -25,12 +25,35 @@ HGT_REF = {0: "baro", 1: "GPS", 2: "range", 3: "vision"}
 EV_BITS = {1: "hpos", 2: "vpos", 4: "vel", 8: "yaw"}
 
 
+VISION_PARAMS = ("EKF2_EV_CTRL", "EKF2_HGT_REF", "EKF2_EV_DELAY")
+
+
 def evaluate_params(values: dict[str, float | None], errors: dict[str, str],
-                    th: ParamThresholds) -> list[Check]:
-    """``values``: name -> value read back (None if it could not be read, see ``errors``)."""
-    return [_of_loss_t(values, errors, th), _obl_rc_act(values, errors, th),
-            _rc_in_mode(values, errors, th), _ev_ctrl(values, errors, th),
-            _hgt_ref(values, errors, th), _ev_delay(values, errors, th)]
+                    th: ParamThresholds, no_vision: str | None = None) -> list[Check]:
+    """``values``: name -> value read back (None if it could not be read, see ``errors``).
+    ``no_vision``: the pose source when it sends the vehicle no vision (``vehicle``): the
+    external-vision parameters then do not apply and are N/A with the value read."""
+    checks = [_of_loss_t(values, errors, th), _obl_rc_act(values, errors, th),
+              _rc_in_mode(values, errors, th)]
+    if no_vision is not None:
+        return checks + [_vision_na(name, values, no_vision) for name in VISION_PARAMS]
+    return checks + [_ev_ctrl(values, errors, th), _hgt_ref(values, errors, th),
+                     _ev_delay(values, errors, th)]
+
+
+def _vision_na(name: str, v, pose: str) -> Check:
+    x = v.get(name)
+    if x is None:
+        value = "not read"
+    elif name == "EKF2_EV_CTRL":
+        value = f"{int(x)} ({_bits(int(x)) or 'none'})"
+    elif name == "EKF2_HGT_REF":
+        value = f"{int(x)} {HGT_REF.get(int(x), '(unknown)')}"
+    else:
+        value = fmt(x, "ms")
+    return not_applicable(f"params.{name}", value,
+                          f"--pose {pose}: no vision is sent to the vehicle, so its external-vision "
+                          "settings are not judged (the motion-capture rules do not apply)")
 
 
 def _missing(name: str, errors: dict[str, str], threshold: str) -> Check:

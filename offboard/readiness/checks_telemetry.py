@@ -17,7 +17,7 @@ def evaluate_telemetry(obs: TelemetryObservation, th: TelemetryThresholds) -> li
         n = len(samples.arrivals_local_s) if samples else 0
         if n < 2:
             why = f"interval request failed: {err}" if err else "message not received"
-            checks.append(Check(f"telemetry.{name}", Status.FAIL, f"{n} received", threshold, why))
+            checks.append(Check(f"telemetry.{name}", Status.FAIL, f"{n} messages", threshold, why))
             continue
         # Rates in the vehicle's clock: its stamps, or arrivals scaled by the clock rate.
         if len(samples.stamps_vehicle_s) == n:

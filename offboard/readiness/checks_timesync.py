@@ -18,7 +18,7 @@ def evaluate_timesync(obs: TimesyncObservation, th: TimesyncThresholds) -> list[
         detail = (f"{n} TIMESYNC replies to {obs.requests_sent} requests "
                   f"(need >= {th.min_reply_fraction:.0%}): the vehicle does not answer TIMESYNC, "
                   "so the clock offset and the pose age cannot be measured")
-        return [Check(name, Status.FAIL, f"{n}/{obs.requests_sent} replies",
+        return [Check(name, Status.FAIL, f"{n} of {obs.requests_sent} replies",
                       f"<= {w:g} ms PASS, > {f:g} ms FAIL", detail)
                 for name, (w, f) in zip(names, limits)]
     p50, p99 = percentile(obs.rtts_ms, 50), percentile(obs.rtts_ms, 99)

@@ -83,6 +83,10 @@ class PoseObservation:
     age_uncertainty_ms: float = float("nan")  # half the best TIMESYNC RTT
     stamps_in_vehicle_clock: bool = True
     dropped_other: int = 0  # frames from other senders/systems dropped by the pinned source
+    # The rate the stream is promised at (Hz) and where that comes from: the vehicle's
+    # MESSAGE_INTERVAL for `--pose vehicle`, the configured mocap rate otherwise.
+    promised_rate_hz: float = float("nan")
+    promise: str = ""
 
 
 @dataclass

@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl_bridge.mocap import ForwardConfig, Pose, PoseForwarder
 
 from .observations import ForwardObservation, PoseObservation, PoseSample
+from .promised_rate import Promise
 
 # Capture stamps further than this from the vehicle clock are from another clock.
 SAME_CLOCK_S = 10.0
@@ -69,6 +70,14 @@ class PoseMonitor:
         return {"MocapLinkSource": "ATT_POS_MOCAP",
                 "VehiclePoseSource": "vehicle estimate"}.get(name, name)
 
+    def vehicle_stream(self) -> str | None:
+        """The vehicle message the poses come from ('--pose vehicle'), None for other sources:
+        ODOMETRY once the vehicle sends it (the source then uses it alone), else
+        LOCAL_POSITION_NED (offboard.agent.pose_sources.VehiclePoseSource)."""
+        if type(self.source).__name__ != "VehiclePoseSource":
+            return None
+        return "ODOMETRY" if self.sender.link.rx_counts.get("ODOMETRY") else "LOCAL_POSITION_NED"
+
     def _loop(self) -> None:
         while not self._stop.is_set():
             try:
@@ -98,8 +107,10 @@ class PoseMonitor:
             return 0
         return int(r.get("foreign_address", 0)) + int(r.get("foreign_system", 0))
 
-    def observation(self, start_local_s: float, end_local_s: float) -> PoseObservation:
-        """The poses that arrived in the window, with ages from the recorder's clock map."""
+    def observation(self, start_local_s: float, end_local_s: float,
+                    promise: Promise | None = None) -> PoseObservation:
+        """The poses that arrived in the window, with ages from the recorder's clock map;
+        ``promise``: the rate the stream is promised at (None: the configured rate)."""
         with self._lock:
             items = list(zip(self._arrivals_ns, self._poses))
         samples = []
@@ -117,7 +128,16 @@ class PoseMonitor:
             window_start_local_s=start_local_s, window_end_local_s=end_local_s,
             clock_rate=rate if rate == rate else 1.0, samples=samples, rejected=self.rejected,
             age_uncertainty_ms=self.recorder.best_rtt_ms() / 2, stamps_in_vehicle_clock=same_clock,
-            dropped_other=self.dropped_other)
+            dropped_other=self.dropped_other,
+            promised_rate_hz=promise.rate_hz if promise else float("nan"),
+            promise=promise.source if promise else "")
+
+    def recent_quats(self, end_local_s: float, span_s: float = 1.0) -> list:
+        """The attitudes (w, x, y, z, FRD->NED) of the poses that arrived in the last
+        ``span_s`` before ``end_local_s`` (the frame sanity check)."""
+        with self._lock:
+            items = list(zip(self._arrivals_ns, self._poses))
+        return [p.quat_wxyz for a, p in items if end_local_s - span_s <= a / 1e9 <= end_local_s]
 
     def forwarded_samples(self) -> list[PoseSample]:
         """Every forwarded pose (capture time in the vehicle's clock)."""

@@ -12,7 +12,8 @@ from rich.table import Table
 
 from .result import Check, Status
 
-_STYLE = {Status.PASS: "bold green", Status.WARN: "bold yellow", Status.FAIL: "bold red"}
+_STYLE = {Status.PASS: "bold green", Status.WARN: "bold yellow", Status.FAIL: "bold red",
+          Status.NA: "dim"}
 
 
 def render_table(checks: Iterable[Check], title: str = "fqlsni check") -> Table:

@@ -9,16 +9,21 @@ from typing import Iterable
 
 
 class Status(str, Enum):
+    """PASS/WARN/FAIL judge a measurement; NA ("N/A") says the check does not apply to this
+    set-up (e.g. vision fusion under ``--pose vehicle``), with the reason in the detail. N/A is
+    counted apart and never changes the exit code."""
+
     PASS = "PASS"
     WARN = "WARN"
     FAIL = "FAIL"
+    NA = "N/A"
 
 
-_RANK = {Status.PASS: 0, Status.WARN: 1, Status.FAIL: 2}
+_RANK = {Status.NA: -1, Status.PASS: 0, Status.WARN: 1, Status.FAIL: 2}
 
 
 def worst(statuses: Iterable[Status]) -> Status:
-    """The most severe status (PASS for none)."""
+    """The most severe status (PASS for none; N/A only when nothing else applies)."""
     return max(statuses, key=_RANK.__getitem__, default=Status.PASS)
 
 
@@ -41,15 +46,22 @@ class Check:
                 "threshold": self.threshold, "detail": self.detail}
 
 
+def not_applicable(name: str, value: str, why: str) -> Check:
+    """A check that does not apply here: ``value`` is what was read (or 'not applicable'),
+    ``why`` the reason."""
+    return Check(name, Status.NA, value, "does not apply", why)
+
+
 def exit_code(checks: Iterable[Check]) -> int:
-    """0 when nothing FAILs, 1 otherwise (2, could not connect, is decided by the runner)."""
+    """0 when nothing FAILs, 1 otherwise (2 could not connect and 3 not ready are decided by
+    the runner)."""
     return 1 if any(c.status is Status.FAIL for c in checks) else 0
 
 
 def fmt(value: float | None, unit: str = "", digits: int = 1) -> str:
-    """A number with its unit for the report; 'n/a' for None/NaN."""
+    """A number with its unit for the report; 'unknown' for None/NaN (not the N/A status)."""
     if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "n/a"
+        return "unknown"
     if isinstance(value, float) and math.isinf(value):
         return "inf" + (f" {unit}" if unit else "")
     text = f"{value:.{digits}f}" if isinstance(value, float) else str(value)

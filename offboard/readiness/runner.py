@@ -1,10 +1,13 @@
 """Run the readiness check against one MAVLink endpoint: connect, observe, probe, judge.
 
 Order: connect (HEARTBEAT discovery) -> request telemetry rates and start the pose
-forwarding and TIMESYNC -> observe for ``duration_s`` -> read parameters -> probe OFFBOARD
--> optional arm test -> time the controller and a 100 Hz loop (links still receiving, as
-in the agent's process) -> judge everything. The link, heartbeat, loss and TIMESYNC checks
-cover the whole session.
+forwarding and TIMESYNC -> wait (bounded) until the vehicle is ready to arm -> observe for
+``duration_s`` -> ask the vehicle the pose stream's interval -> read parameters -> probe
+OFFBOARD -> optional arm test -> time the controller and a 100 Hz loop (links still
+receiving, as in the agent's process) -> judge everything. The link, heartbeat, loss and
+TIMESYNC checks cover the whole session. A vehicle that is not ready within the wait is
+still measured (the other checks often say why, e.g. EKF2_EV_CTRL), and the run ends with
+``vehicle.ready`` FAIL and exit code 3 (`vehicle_wait.EXIT_NOT_READY`).
 """
 
 from __future__ import annotations
@@ -17,11 +20,13 @@ from sitl_bridge.commands import CommandError, ParamError
 from sitl_bridge.connection import LinkError, connect
 
 from . import checks_compute, checks_estimator, checks_link, checks_params, checks_pose
-from . import checks_signing, checks_telemetry, checks_timesync, offboard_probe
+from . import checks_signing, checks_telemetry, checks_timesync, offboard_probe, promised_rate
 from .observations import EstimatorObservation, TelemetryObservation
 from .recorder import LinkRecorder
-from .result import Check, Status, exit_code
+from .result import Check, Status, exit_code, not_applicable
 from .thresholds import Thresholds
+from .vehicle_wait import (EXIT_NOT_READY, ProgressLine, WaitOutcome, current, evaluate_ready,
+                           wait_until_ready)
 
 EXIT_NO_CONNECTION = 2
 
@@ -35,6 +40,13 @@ class CheckConfig:
     arm_test: bool
     thresholds: Thresholds
     signing_key: str | None = None  # key file: sign our frames, demand signed ones
+    wait_ready_s: float | None = None  # bound of the readiness wait (None: [ready] wait_s)
+    progress: ProgressLine | None = None  # the wait's progress line (None: silent)
+    mocap: object = None  # a motion-capture source's MocapSourceConfig (offboard.agent.mocap_sources)
+
+    @property
+    def wait_s(self) -> float:
+        return self.thresholds.ready.wait_s if self.wait_ready_s is None else self.wait_ready_s
 
 
 @dataclass
@@ -132,7 +144,10 @@ def _observe_and_probe(link, rec: LinkRecorder, cfg: CheckConfig) -> CheckRun:
     request_errors = _request_rates(link, th)
     # After the rate requests: the 'vehicle' pose source asks for its own (higher) rates.
     monitor, pose_error = _open_pose(link, rec, cfg)
+    t_wait = time.monotonic()
     try:
+        # Poses are forwarded during the wait: a motion-capture vehicle needs them to get ready.
+        waited = _wait_ready(link, cfg)
         if monitor is not None:
             monitor.first_pose.wait(th.pose.first_pose_timeout_s)
             if monitor.forwards:  # let EKF2 take the pose: LOCAL_POSITION_NED starts then
@@ -141,6 +156,7 @@ def _observe_and_probe(link, rec: LinkRecorder, cfg: CheckConfig) -> CheckRun:
         t_start = time.monotonic()
         time.sleep(cfg.duration_s)  # streams keep being measured through the probes below
 
+        promise = _promise(link, monitor, th)
         values, errors = _read_params(link, th)
         sig_probe = checks_signing.probe_signing(link, th.link.request_timeout_s,
                                                  min(th.link.request_retries, 3))
@@ -157,6 +173,9 @@ def _observe_and_probe(link, rec: LinkRecorder, cfg: CheckConfig) -> CheckRun:
         session_end = time.monotonic()
 
         link_obs = rec.link_observation(session_end)
+        ready_check = evaluate_ready(waited, WaitOutcome(current(link), session_end - t_wait,
+                                                         cfg.wait_s, link.status.armed))
+        checks.append(ready_check)
         checks += checks_link.evaluate_link(link_obs, th.link)
         checks.append(checks_signing.evaluate_signing(sig_probe))
         checks.append(checks_link.evaluate_loss(link_obs, th.loss))
@@ -166,8 +185,11 @@ def _observe_and_probe(link, rec: LinkRecorder, cfg: CheckConfig) -> CheckRun:
             dict(th.telemetry.rates_hz), request_errors, rec.stream_samples(), t_start,
             t_streams_end,
             clock_rate if clock_rate == clock_rate else 1.0), th.telemetry)
-        checks += _pose_checks(monitor, pose_error, rec, values, t_start, t_streams_end, cfg)
-        checks += checks_params.evaluate_params(values, errors, th.params)
+        checks += _pose_checks(monitor, pose_error, rec, values, t_start, t_streams_end, cfg,
+                               promise)
+        vision = monitor is None or monitor.forwards  # no source: judged as for motion capture
+        checks += checks_params.evaluate_params(values, errors, th.params,
+                                                None if vision else cfg.pose)
         checks.append(checks_params.evaluate_battery(rec.battery(), th.params))
         checks.append(offboard_probe.evaluate_offboard(outcomes, armed_seen))
         if arm_check is not None:
@@ -177,7 +199,28 @@ def _observe_and_probe(link, rec: LinkRecorder, cfg: CheckConfig) -> CheckRun:
         ticker.stop()
         if monitor is not None:
             monitor.close()
+    if ready_check.status is Status.FAIL:
+        return CheckRun(checks, EXIT_NOT_READY, "the vehicle was not ready to arm: "
+                        + ready_check.detail)
     return CheckRun(checks, exit_code(checks))
+
+
+def _wait_ready(link, cfg: CheckConfig) -> WaitOutcome:
+    th = cfg.thresholds
+    waited = wait_until_ready(link, cfg.wait_s, th.ready.poll_s, cfg.progress)
+    if cfg.progress is not None:
+        cfg.progress.done(waited)
+    return waited
+
+
+def _promise(link, monitor, th: Thresholds) -> promised_rate.Promise:
+    """The rate the pose stream is promised at: the vehicle's own interval for its estimate
+    ('--pose vehicle'), the configured motion-capture rate otherwise."""
+    message = monitor.vehicle_stream() if monitor is not None else None
+    if message is None:
+        return promised_rate.configured(th.pose.expected_rate_hz)
+    return promised_rate.vehicle_promise(link, message, th.pose.expected_rate_hz,
+                                         th.link.request_timeout_s, min(th.link.request_retries, 3))
 
 
 def _wait_until(predicate, timeout_s: float) -> bool:
@@ -198,7 +241,7 @@ def _open_pose(link, rec: LinkRecorder, cfg: CheckConfig):
     from .pose_monitor import PoseMonitor
 
     try:
-        source = open_pose_source(cfg.pose, link, cfg.default_mocap_url)
+        source = open_pose_source(cfg.pose, link, cfg.default_mocap_url, mocap=cfg.mocap)
     except Exception as exc:  # a plug-in is third-party code: report whatever it raises
         return None, f"cannot open the pose source '{cfg.pose}': {exc}"
     return PoseMonitor(cfg.pose, source, link, rec), ""
@@ -231,7 +274,7 @@ def _read_params(link, th: Thresholds) -> tuple[dict[str, float | None], dict[st
 
 
 def _pose_checks(monitor, pose_error: str, rec: LinkRecorder, values, t_start: float,
-                 t_end: float, cfg: CheckConfig) -> list[Check]:
+                 t_end: float, cfg: CheckConfig, promise: promised_rate.Promise) -> list[Check]:
     th = cfg.thresholds
     names = checks_pose.POSE_CHECKS + ("pose.forward_form", "estimator.follows_pose",
                                        "estimator.vision_health")
@@ -240,16 +283,23 @@ def _pose_checks(monitor, pose_error: str, rec: LinkRecorder, values, t_start: f
         why = pose_error or ("no pose source (--pose mocap:URL): the pose stream and the "
                              "estimator were not checked")
         return [Check(n, status, "not checked", "", why) for n in names]
-    checks = checks_pose.evaluate_pose(monitor.observation(t_start, t_end), th.pose)
+    checks = checks_pose.evaluate_pose(monitor.observation(t_start, t_end, promise), th.pose)
     if monitor.error:
         checks.append(Check("pose.source", Status.FAIL, "failed", "", monitor.error))
     if not monitor.forwards:
-        why = (f"--pose {cfg.pose} is the vehicle's own estimate: nothing is forwarded, so "
-               "the forward form and the estimator's fusion were not checked")
-        return checks + [Check(n, Status.WARN, "not applicable", "", why) for n in names[-3:]]
+        why = (f"--pose {cfg.pose} is the vehicle's own estimate: no pose is forwarded, so "
+               "there is no forward form and no vision fusion to check")
+        return checks + [not_applicable(n, "nothing forwarded", why) for n in names[-3:]]
     checks.append(checks_pose.evaluate_forward_form(monitor.forward_observation()))
+    if type(monitor.source).__name__ == "MotionCaptureSource":  # frames of our own making
+        checks += checks_pose.evaluate_frame(monitor.recent_quats(t_end), _vehicle_rpy(monitor))
     hgt = values.get("EKF2_HGT_REF")
     checks += checks_estimator.evaluate_estimator(EstimatorObservation(
         monitor.forwarded_samples(), rec.estimate_samples(), th.estimator.settle_s,
         None if hgt is None else int(hgt) == 3, rec.vision_sensor()), th.estimator)
     return checks
+
+
+def _vehicle_rpy(monitor) -> tuple[float, float, float] | None:
+    m = monitor.sender.link.latest.get("ATTITUDE")
+    return None if m is None else (m.roll, m.pitch, m.yaw)

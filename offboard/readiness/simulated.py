@@ -30,9 +30,11 @@ def free_udp_ports(n: int) -> list[int]:
 
 @contextmanager
 def simulated_vehicle(speed: float = 1.0, faults=None, seed: int = 0,
-                      own_position: bool = False, signing_key: str | None = None) -> Iterator[object]:
-    """Start the simulator (optionally with a `FaultConfig`, and a signing key file that the
-    vehicle then uses as its SD-card key); yields the running handle with ``offboard_url``
+                      own_position: bool = False, signing_key: str | None = None,
+                      preflight_s: float | None = None) -> Iterator[object]:
+    """Start the simulator (optionally with a `FaultConfig`, a signing key file that the
+    vehicle then uses as its SD-card key, and the length of its PX4-like boot in simulated
+    seconds, None: the simulator's default); yields the running handle with ``offboard_url``
     and ``pose_url``."""
     try:
         from simulator.launch import FaultConfig, SimConfig, start_simulator
@@ -44,6 +46,8 @@ def simulated_vehicle(speed: float = 1.0, faults=None, seed: int = 0,
         if "signing_key" not in {f.name for f in dataclasses.fields(SimConfig)}:
             raise SimulatorUnavailable("this build's simulator cannot sign (SimConfig.signing_key)")
         extra["signing_key"] = str(signing_key)
+    if preflight_s is not None and "preflight_s" in {f.name for f in dataclasses.fields(SimConfig)}:
+        extra["preflight_s"] = float(preflight_s)  # a simulator without a boot model is ready at once
     cfg = SimConfig(speed=speed, wind="none", uncertainty=0.0, seed=seed,
                     offboard_port=offboard, vehicle_port=vehicle, gcs_port=gcs, pose_port=pose,
                     own_position=own_position, faults=faults if faults is not None else FaultConfig(),

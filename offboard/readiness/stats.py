@@ -32,6 +32,8 @@ class StreamStats:
     dropout_fraction: float  # dropped / (count + dropped)
     non_monotonic: int  # samples whose timestamp is not after the previous one's
     on_tick_fraction: float  # periods within 25 % of a tick of a whole number of ticks
+    period_p1_ms: float = float("nan")  # the spread of the intervals themselves
+    period_p99_ms: float = float("nan")
 
 
 def stream_stats(timestamps_s: Sequence[float] | np.ndarray,
@@ -84,7 +86,49 @@ def stream_stats(timestamps_s: Sequence[float] | np.ndarray,
         dropout_fraction=dropped / (n + dropped) if n + dropped else float("nan"),
         non_monotonic=non_mono,
         on_tick_fraction=float(np.mean(residual <= 0.25 * nominal)),
+        period_p1_ms=percentile(periods, 1) * 1e3,
+        period_p99_ms=percentile(periods, 99) * 1e3,
     )
+
+
+@dataclass(frozen=True)
+class PromisedLoss:
+    """Samples missing from a stream against the period it is promised at."""
+
+    period_s: float  # the promised period
+    gap_periods: float  # an interval longer than this many periods holds missing samples
+    holes: int  # intervals longer than gap_periods * period_s
+    missing: int  # samples missing in them: max(1, round(interval / period) - 1) each
+    fraction: float  # missing / (received + missing); NaN with no samples
+
+
+def promised_loss(timestamps_s: Sequence[float] | np.ndarray, period_s: float,
+                  gap_periods: float) -> PromisedLoss:
+    """Dropouts judged against the promised period, not the spacing of the stamps: a source
+    whose stamps sit on a finer clock (PX4: a 125 Hz estimate sent at 100 Hz, stamps 8 or
+    16 ms apart) loses nothing while every interval stays under ``gap_periods`` periods.
+    Non-monotonic stamps are left out (counted by :func:`stream_stats`)."""
+    mono = _monotone_subsequence(np.asarray(timestamps_s, dtype=float))
+    mono = mono[np.isfinite(mono)]
+    if mono.size < 2 or not period_s > 0:
+        return PromisedLoss(period_s, gap_periods, 0, 0,
+                            float("nan") if mono.size == 0 else 0.0)
+    periods = np.diff(mono) / period_s
+    long_ = periods[periods > gap_periods]
+    missing = int(np.sum(np.maximum(1.0, np.rint(long_) - 1.0)))
+    return PromisedLoss(period_s, gap_periods, int(long_.size), missing,
+                        missing / (mono.size + missing))
+
+
+def deviation_p99_ms(timestamps_s: Sequence[float] | np.ndarray, period_s: float) -> float:
+    """p99 of |interval - k * period_s| (k = the whole periods it spans, at least 1), ms: the
+    jitter of a stream measured against a given period instead of its own tick."""
+    mono = _monotone_subsequence(np.asarray(timestamps_s, dtype=float))
+    if mono.size < 2 or not period_s > 0:
+        return float("nan")
+    periods = np.diff(mono)
+    k = np.maximum(np.rint(periods / period_s), 1.0)
+    return percentile(np.abs(periods - k * period_s), 99) * 1e3
 
 
 def _monotone_subsequence(t: np.ndarray) -> np.ndarray:

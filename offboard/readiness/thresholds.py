@@ -71,6 +71,8 @@ class PoseThresholds:
     gap_fail_ms: float
     dropout_warn_fraction: float
     dropout_fail_fraction: float
+    dropout_gap_periods: float
+    rate_warn_ratio: float
     non_monotonic_fail_fraction: float
     first_pose_timeout_s: float
 
@@ -128,6 +130,12 @@ class ArmThresholds:
 
 
 @dataclass(frozen=True)
+class ReadyThresholds:
+    wait_s: float
+    poll_s: float
+
+
+@dataclass(frozen=True)
 class Thresholds:
     link: LinkThresholds
     timesync: TimesyncThresholds
@@ -139,6 +147,7 @@ class Thresholds:
     params: ParamThresholds
     offboard: OffboardThresholds
     arm: ArmThresholds
+    ready: ReadyThresholds
 
 
 _CHOICES = {("link", "mavlink1"): ("fail", "warn"),
@@ -275,6 +284,15 @@ def _check_order(th: Thresholds, source: str) -> None:
     for key in ("request_rate_hz",):
         if getattr(th.timesync, key) <= 0:
             raise ThresholdsError(f"{source}: [timesync] {key} must be > 0")
+    if th.pose.dropout_gap_periods < 1.0:
+        raise ThresholdsError(f"{source}: [pose] dropout_gap_periods must be >= 1 (an interval "
+                              "of one promised period is the stream on time)")
+    if not 0 < th.pose.rate_warn_ratio <= 1:
+        raise ThresholdsError(f"{source}: [pose] rate_warn_ratio must be in (0, 1]")
+    if th.pose.expected_rate_hz <= 0:
+        raise ThresholdsError(f"{source}: [pose] expected_rate_hz must be > 0")
+    if not 0 < th.ready.poll_s <= 5:
+        raise ThresholdsError(f"{source}: [ready] poll_s must be in (0, 5]")
     if th.offboard.setpoint_rate_hz <= 2.0:
         raise ThresholdsError(f"{source}: [offboard] setpoint_rate_hz must be > 2 "
                               f"(PX4 needs more than 2 Hz)")

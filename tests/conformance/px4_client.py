@@ -5,6 +5,12 @@ SITL's offboard-API link). Unset, each test starts our simulator (``simulator.la
 free loopback ports with its own position estimate (as SITL's simulated GPS), at
 FQLSNI_SIM_SPEED (default 4) x real time. The tests only assert what PX4 v1.15 does, and
 measure durations in the vehicle's own clock (time_boot_ms), so they hold at any speed.
+
+A client must wait for the vehicle to be ready before it arms (PX4 v1.15.4 SIH refuses for
+~36 s after boot): ``wait_ready`` waits, bounded, for HEARTBEAT MAV_STATE_STANDBY, the
+SYS_STATUS PREARM_CHECK health bit and ATTITUDE, saying what is still missing. PX4 sends
+STATUSTEXT only to a link where a ground station (HEARTBEAT MAV_TYPE_GCS) is connected: the
+client's heartbeat type is ``hb_type`` (an offboard computer's by default).
 """
 
 from __future__ import annotations
@@ -21,6 +27,9 @@ from pymavlink.dialects.v20 import common as M  # noqa: E402
 from sitl_bridge.px4_modes import custom_mode_of, decode, name_of  # noqa: E402
 
 EXTERNAL_URL = os.environ.get("FQLSNI_PX4_URL", "").strip()
+READY_TIMEOUT_S = 90.0  # wall: PX4 SIH is ready ~37 s after boot
+HASH_CHECK = "_HASH_CHECK"  # PX4's parameter-cache hash: param_index 65535, not counted in param_count
+PREARM_BIT = M.MAV_SYS_STATUS_PREARM_CHECK
 SIM_SPEED = float(os.environ.get("FQLSNI_SIM_SPEED", "4"))
 # wall-clock allowances: generous, PX4 SITL at speed 1 must fit in them too
 WALL_SLACK = 1.0 if EXTERNAL_URL else max(0.25, 1.0 / SIM_SPEED)
@@ -50,7 +59,12 @@ class Px4Client:
         self.heartbeat = None
         self.heartbeats: list[tuple[float, float, object]] = []  # (wall, vehicle_s, msg)
         self.vehicle_s = 0.0  # latest vehicle time seen (time_boot_ms / time_usec)
-        self.statustexts: list[str] = []
+        self.statustexts: list[str] = []  # texts joined from their chunks (id, chunk_seq), trailing tab kept
+        self.statustext_chunks: list = []  # every STATUSTEXT as received
+        self.hb_type = M.MAV_TYPE_ONBOARD_CONTROLLER  # M.MAV_TYPE_GCS to hear STATUSTEXT from PX4
+        self.latest: dict[str, object] = {}  # type -> newest message
+        self.first_seen: dict[str, float] = {}  # type -> vehicle time (s) when first received
+        self.param_order: list[str] = []  # PARAM_VALUE ids in arrival order
         self.acks: list = []
         self.params: dict[str, tuple[float, int, int, int]] = {}
         self.received: list = []  # (wall, msg) of messages we were asked to record
@@ -71,18 +85,31 @@ class Px4Client:
         if tb is not None and t in ("ATTITUDE", "ATTITUDE_QUATERNION", "SYSTEM_TIME", "LOCAL_POSITION_NED",
                                     "GLOBAL_POSITION_INT"):
             self.vehicle_s = max(self.vehicle_s, tb * 1e-3)
+        self.latest[t] = msg
+        self.first_seen.setdefault(t, self.vehicle_s)
         if t == "HEARTBEAT":
             self.heartbeat = msg
             self.heartbeats.append((time.monotonic(), self.vehicle_s, msg))
         elif t == "STATUSTEXT":
-            self.statustexts.append(msg.text)
+            self._on_statustext(msg)
         elif t == "COMMAND_ACK":
             self.acks.append(msg)
         elif t == "PARAM_VALUE":
             pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
             self.params[pid] = (msg.param_value, msg.param_type, msg.param_count, msg.param_index)
+            self.param_order.append(pid)
         if t in self.record_types:
             self.received.append((time.monotonic(), msg))
+
+    def _on_statustext(self, msg) -> None:
+        """Join PX4's chunks: one ``id``, ``chunk_seq`` 0, 1, ...; a chunk under 50 characters ends it."""
+        text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+        prev = self.statustext_chunks[-1] if self.statustext_chunks else None
+        self.statustext_chunks.append(msg)
+        if msg.chunk_seq > 0 and prev is not None and prev.id == msg.id and self.statustexts:
+            self.statustexts[-1] += text
+        else:
+            self.statustexts.append(text)
 
     def pump(self, wall_s: float, until=None) -> bool:
         """Read for up to wall_s seconds (feeding the setpoint stream); True if until() held."""
@@ -95,7 +122,7 @@ class Px4Client:
                 return False
             if now - self._last_own_hb > 0.5:
                 self._last_own_hb = now
-                self.conn.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                self.conn.mav.heartbeat_send(self.hb_type, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             self._feed_stream()
             msg = self.conn.recv_match(blocking=True, timeout=0.005)
             while msg is not None:
@@ -110,6 +137,38 @@ class Px4Client:
             raise AssertionError("no HEARTBEAT/telemetry from the autopilot")
         self.target = (self.heartbeat.get_srcSystem(), self.heartbeat.get_srcComponent())
         return self
+
+    # ---------------------------------------------------------------- readiness
+    def system_status(self) -> int | None:
+        return self.heartbeat.system_status if self.heartbeat is not None else None
+
+    def prearm_ok(self) -> bool:
+        ss = self.latest.get("SYS_STATUS")
+        return bool(ss is not None and ss.onboard_control_sensors_health & PREARM_BIT)
+
+    def landed_state(self) -> int | None:
+        ext = self.latest.get("EXTENDED_SYS_STATE")
+        return None if ext is None else ext.landed_state
+
+    def not_ready(self) -> list[str]:
+        """What a client still waits for before arming (empty: ready)."""
+        missing = []
+        if self.system_status() != M.MAV_STATE_STANDBY:
+            missing.append(f"HEARTBEAT system_status STANDBY (now {self.system_status()})")
+        if not self.prearm_ok():
+            missing.append("SYS_STATUS PREARM_CHECK health bit")
+        if "ATTITUDE" not in self.latest:
+            missing.append("ATTITUDE (attitude estimate)")
+        return missing
+
+    def wait_ready(self, timeout_s: float = READY_TIMEOUT_S) -> float:
+        """Wait until the vehicle can arm in its current mode; the wall seconds waited.
+        Put the vehicle in a mode that can arm first (PX4 boots in AUTO.LOITER)."""
+        t0 = time.monotonic()
+        if not self.pump(timeout_s, lambda: not self.not_ready()):
+            raise AssertionError(f"vehicle not ready to arm after {timeout_s:g} s, waiting for: "
+                                 + "; ".join(self.not_ready()))
+        return time.monotonic() - t0
 
     # ---------------------------------------------------------------- setpoint stream
     def stream_attitude(self, rate_hz: float | None, thrust: float = 0.25, q=(1.0, 0.0, 0.0, 0.0),
@@ -213,3 +272,15 @@ def _leave_safe(c: Px4Client) -> None:
         c.command(M.MAV_CMD_NAV_LAND)
         c.wait_armed(False, 60.0)
     c.set_mode("AUTO.LOITER")
+
+
+def ready_client(url: str) -> Px4Client:
+    """Connected, in AUTO.LOITER (PX4's boot mode, one that can arm), ready to arm."""
+    client = Px4Client(url).connect()
+    try:
+        client.set_mode("AUTO.LOITER")
+        client.wait_ready()
+    except BaseException:
+        client.close()
+        raise
+    return client

@@ -5,9 +5,12 @@ Runs against our simulator by default, against any PX4 with FQLSNI_PX4_URL set.
 
 from __future__ import annotations
 
+import struct
+import time
+
 import pytest
 
-from px4_client import WALL_SLACK, param_as_number
+from px4_client import HASH_CHECK, WALL_SLACK, param_as_number
 from pymavlink.dialects.v20 import common as M
 
 pytestmark = pytest.mark.timeout(120)
@@ -28,17 +31,23 @@ def test_heartbeat_identifies_a_px4_quadrotor_over_mavlink2(px4):
     assert hb.get_msgbuf()[0] == 0xFD  # MAVLink 2 frame
 
 
+def _real_params(px4) -> dict:
+    return {k: v for k, v in px4.params.items() if k != HASH_CHECK}
+
+
 def test_param_list_and_set_round_trip(px4):
     px4.conn.mav.param_request_list_send(*px4.target)
-    # PX4 has about a thousand parameters and paces the list; ours has about sixty
-    px4.pump(60.0, lambda: px4.params and len(px4.params) >= next(iter(px4.params.values()))[2])
+    # PX4 has about a thousand parameters and paces the list; ours has about seventy. The
+    # count is param_count; PX4's _HASH_CHECK (param_index 65535) comes on top of it.
+    px4.pump(60.0, lambda: _real_params(px4) and len(_real_params(px4)) >= next(iter(px4.params.values()))[2])
     count = next(iter(px4.params.values()))[2]
-    missing = [i for i in range(count) if i not in {v[3] for v in px4.params.values()}]
+    missing = [i for i in range(count) if i not in {v[3] for v in _real_params(px4).values()}]
     for i in missing:  # UDP may lose a few: fetch them by index, as QGC does
         px4.conn.mav.param_request_read_send(*px4.target, b"", i)
         px4.pump(0.01)
-    px4.pump(10.0, lambda: len(px4.params) >= count)
-    assert len(px4.params) == count
+    px4.pump(10.0, lambda: len(_real_params(px4)) >= count)
+    assert len(_real_params(px4)) == count
+    assert {v[3] for v in _real_params(px4).values()} == set(range(count))
     for name in ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_RC_IN_MODE", "MPC_THR_HOVER", "MC_ROLL_P",
                  "MC_ROLLRATE_P", "MC_ROLLRATE_I", "MC_ROLLRATE_D", "EKF2_EV_CTRL", "EKF2_HGT_REF",
                  "EKF2_EV_DELAY"):
@@ -60,6 +69,37 @@ def test_param_list_and_set_round_trip(px4):
         assert param_as_number(px4.get_param("COM_OBL_RC_ACT")) == 4
     finally:
         px4.set_param("COM_OBL_RC_ACT", old_act, M.MAV_PARAM_TYPE_INT32)
+
+
+def test_param_list_starts_with_hash_check_outside_param_count(px4):
+    """PX4's cache hash comes first, outside the count (a list of param_count + 1 entries).
+    Only for a list asked while none is in progress: PX4 paces a list over seconds and a request
+    during one restarts it at index 0 without the hash (mavlink_parameters.cpp: "a restart
+    should skip the hash check"); an earlier test's list may still be going, so wait for quiet.
+    Our simulator sends its list at once and never has one in progress."""
+    c = px4
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline:  # quiet: no PARAM_VALUE for 1.5 s
+        n = len(c.param_order)
+        if not c.pump(1.5, lambda: len(c.param_order) > n):
+            break
+    c.param_order.clear()
+    c.params.pop(HASH_CHECK, None)
+    c.conn.mav.param_request_list_send(*c.target)
+
+    def ours() -> list[str]:
+        return c.param_order[c.param_order.index(HASH_CHECK):] if HASH_CHECK in c.params else []
+
+    assert c.pump(10.0, lambda: len(ours()) >= 3)
+    value, ptype, count, index = c.params[HASH_CHECK]
+    assert ptype == M.MAV_PARAM_TYPE_UINT32 and index == 65535  # param_index -1 as uint16
+    second = c.params[ours()[1]]
+    assert second[3] == 0 and second[2] == count  # real parameters: 0..count-1, same count
+    c.params.pop(HASH_CHECK)
+    c.conn.mav.param_request_read_send(*c.target, HASH_CHECK.encode(), -1)
+    assert c.pump(3.0, lambda: HASH_CHECK in c.params)
+    again = c.params[HASH_CHECK]
+    assert again[1] == ptype and struct.pack("<f", again[0]) == struct.pack("<f", value)  # same hash
 
 
 @pytest.mark.parametrize("msg_id,name,rate_hz", [
@@ -117,9 +157,16 @@ def test_offboard_is_temporarily_rejected_when_armed_without_a_stream(px4):
     assert px4.wait_armed(False, 2.0 + WALL_SLACK)
 
 
+def _param_or(px4, name: str, default: float) -> float:
+    entry = px4.get_param(name)
+    return default if entry is None else param_as_number(entry)
+
+
 def test_offboard_with_stream_then_failsafe_after_com_of_loss_t(px4):
     loss_t = param_as_number(px4.get_param("COM_OF_LOSS_T"))
     action = int(param_as_number(px4.get_param("COM_OBL_RC_ACT")))
+    trig_s = _param_or(px4, "LNDMC_TRIG_TIME", 1.0)  # land detector: three stages of a third each
+    disarm_land_s = _param_or(px4, "COM_DISARM_LAND", 2.0)
     px4.stream_attitude(20.0, thrust=0.2)  # level, too little thrust to lift off
     px4.wait_vehicle_time(1.5)
     ack = px4.set_mode("OFFBOARD")
@@ -141,9 +188,25 @@ def test_offboard_with_stream_then_failsafe_after_com_of_loss_t(px4):
         expected = {0: "POSCTL", 1: "ALTCTL", 3: "AUTO.RTL", 4: "AUTO.LAND", 5: "AUTO.LOITER"}
         if action in expected:
             assert px4.mode() == expected[action]
+        # On the ground the failsafe mode cuts the thrust, the land detector says landed (PX4
+        # SITL: 0.7 s after the failsafe), then the commander disarms COM_DISARM_LAND later.
+        land_bound_s = 2.0 * trig_s + 2.0  # vehicle seconds after the mode change
+        landed = px4.pump(3.0 * land_bound_s + 5.0, lambda: px4.landed_state() == M.MAV_LANDED_STATE_ON_GROUND
+                          or px4.vehicle_s > t_mode + land_bound_s)
+        assert landed and px4.landed_state() == M.MAV_LANDED_STATE_ON_GROUND, \
+            f"not landed {land_bound_s:g} s after the failsafe (landed_state {px4.landed_state()})"
+        t_landed = px4.vehicle_s
+        if disarm_land_s > 0:
+            bound = disarm_land_s + 1.5
+            assert px4.pump(3.0 * bound + 5.0, lambda: not px4.armed() or px4.vehicle_s > t_landed + bound), \
+                "no telemetry"
+            assert not px4.armed(), f"not disarmed {bound:g} s after landing (COM_DISARM_LAND {disarm_land_s:g})"
+        else:
+            assert px4.arm(False).result == M.MAV_RESULT_ACCEPTED  # landed: a plain disarm is taken
     finally:
         px4.stream_attitude(None)
-        px4.arm(False)
+        if px4.armed():
+            px4.arm(False)
     assert px4.wait_armed(False, 3.0 + WALL_SLACK)
 
 

@@ -25,12 +25,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from offboard import metrics
+from offboard.agent.hover import HoverConfig
 from offboard.control import make_channel_controller
 from offboard.control.channels import ChannelSpec, channel_specs
 from offboard.control.feedback_linearisation import FeedbackLinearisation
 from offboard.control.fql import FQLConfig
 from offboard.control.fql_stiffness import StiffnessConfig
 from offboard.control.gains import load_gains
+from offboard.control.hover_model import HoverModel
 from offboard.control.sni import SNIController
 from offboard.control.tuning import p0_of, triple_pole_gains
 from offboard.control.ziegler_nichols import RelayResult, relay_experiment
@@ -57,9 +59,12 @@ class PaperLoop:
     def __init__(self, nominal: VehicleParams | None = None, bias_fraction: float = 0.0,
                  wind: WindField | None = None, physics_rate_hz: float = 1000.0,
                  initial_altitude_m: float = 1.0, fl: str = "paper", events=(),
-                 plant: VehicleParams | None = None) -> None:
+                 plant: VehicleParams | None = None, hover: HoverConfig | None = None,
+                 z_v_limit_m_s2: float = math.inf) -> None:
         """``nominal``: the controller's model (FL, mixer; default the paper's vehicle);
-        ``plant``: the true vehicle before the bias and the events (default ``nominal``)."""
+        ``plant``: the true vehicle before the bias and the events (default ``nominal``);
+        ``hover``: re-estimate the FL's mass in flight (:class:`HoverModel`, within the z
+        channel's thrust budget ``z_v_limit_m_s2``; None: the paper's fixed nominal mass)."""
         if fl not in FL_MODES:
             raise ValueError(f"unknown feedback linearisation {fl!r} (known: {', '.join(FL_MODES)})")
         self.fl_mode = fl
@@ -72,6 +77,7 @@ class PaperLoop:
         self.events = EventSchedule(events, true_params)
         self.fl = FeedbackLinearisation(self.nominal)
         self.mixer = Mixer(self.nominal)
+        self.hover = HoverModel(self.nominal, hover, z_v_limit_m_s2) if hover is not None else None
         self.wind = wind
         self.t_s = 0.0
         self.measure()
@@ -93,6 +99,8 @@ class PaperLoop:
 
     def step(self, v_roll: float, v_pitch: float, v_yaw: float, v_z: float, dt_s: float):
         """Apply the virtual inputs for one period; returns (U, wind_ned)."""
+        if self.hover is not None:
+            v_z = self.hover.limit_v_z(v_z)
         if self.fl_mode == "paper":
             r = self.rates
             u = self.fl.wrench(v_z, v_roll, v_pitch, v_yaw, self.euler[0], self.euler[1], r[0], r[1], r[2],
@@ -105,9 +113,13 @@ class PaperLoop:
         wind = self.wind.at(self.t_s) if self.wind is not None else (0.0, 0.0, 0.0)
         if self.events.pending:
             self.events.apply_due(self.plant, self.t_s)
+        h_dot_before = self.h_dot
         self.plant.step(w, dt_s, wind)
         self.t_s += dt_s
         self.measure()
+        if self.hover is not None:
+            self.fl.m = self.hover.update(u[0], self.euler[0], self.euler[1],
+                                          (self.h_dot - h_dot_before) / dt_s, dt_s, self.mixer.saturated)
         return u, wind
 
 
@@ -136,13 +148,15 @@ def make_wind_field(scenario: Scenario, seed: int) -> WindField | None:
     return None if scenario.wind is None else WindField(scenario.wind, dt_s=scenario.dt_s, seed=seed)
 
 
-def scenario_loop(scenario: Scenario, seed: int = 0, fl: str = "paper") -> PaperLoop:
+def scenario_loop(scenario: Scenario, seed: int = 0, fl: str = "paper",
+                  hover: HoverConfig | None = None, z_v_limit_m_s2: float = math.inf) -> PaperLoop:
     """The loop of one run: the scenario's true plant (its ``vehicle`` or the paper's, its bias,
     events and the seed's wind: paired design, the same for every controller), the paper's
     vehicle as the controller's FL and mixer model."""
     return PaperLoop(bias_fraction=scenario.bias_fraction, wind=make_wind_field(scenario, seed),
                      physics_rate_hz=scenario.physics_rate_hz, initial_altitude_m=scenario.initial_altitude_m,
-                     fl=fl, events=scenario.events, plant=scenario.plant_vehicle)
+                     fl=fl, events=scenario.events, plant=scenario.plant_vehicle, hover=hover,
+                     z_v_limit_m_s2=z_v_limit_m_s2)
 
 
 def _gain_triple(g: dict) -> tuple[float, float, float]:
@@ -169,7 +183,7 @@ def _padded(rows: list, shape: tuple, fill: float) -> np.ndarray:
 
 
 DIAGNOSTIC_COLUMNS = ("gamma_final", "tau_final_s", "kappa_final", "projections", "guard_violations",
-                      "mean_abs_action")
+                      "mean_abs_action", "fl_mass_ratio_final")
 
 
 def learner_diagnostics(ctrl, record: np.ndarray, guard) -> dict[str, float]:
@@ -195,11 +209,20 @@ def learner_diagnostics(ctrl, record: np.ndarray, guard) -> dict[str, float]:
     return out
 
 
+def uses_hover_model(kind: str, stiffness: StiffnessConfig | None) -> bool:
+    """Whether the controller kind re-estimates the FL's mass (only fql-stiffness, unless its
+    ``adapt_hover`` is off): :mod:`offboard.control.hover_model`."""
+    return kind == "fql-stiffness" and (stiffness or StiffnessConfig()).adapt_hover
+
+
 def run_scenario(scenario: Scenario, kind: str, seed: int = 0, fql: FQLConfig | None = None,
-                 gains_path=None, fl: str = "paper", stiffness: StiffnessConfig | None = None) -> RunResult:
+                 gains_path=None, fl: str = "paper", stiffness: StiffnessConfig | None = None,
+                 hover_model: bool | None = None) -> RunResult:
     """Fly ``scenario`` with ``kind`` controllers on all four channels (seeded); ``gains_path``
     selects another gains file than the scenario's (default: the packaged one), ``fl`` the
-    linearisation (FL_MODES), ``stiffness`` the fql-stiffness settings (ablations)."""
+    linearisation (FL_MODES), ``stiffness`` the fql-stiffness settings (ablations),
+    ``hover_model`` forces the FL mass estimate on or off for any kind (None: the kind's own,
+    :func:`uses_hover_model`; True with ``sni`` is the reference "fixed gains + the estimate")."""
     if kind not in CONTROLLERS:
         raise ValueError(f"unknown controller {kind!r} (known: {', '.join(CONTROLLERS)})")
     dt = scenario.dt_s
@@ -212,7 +235,11 @@ def run_scenario(scenario: Scenario, kind: str, seed: int = 0, fql: FQLConfig | 
     ctrls = [make_channel_controller(kind, ch, seed=seed * 16 + i, fql=fql, gains_path=gains_path,
                                      stiffness=stiffness)
              for i, ch in enumerate(PAPER_CHANNELS)]
-    loop = scenario_loop(scenario, seed, fl)
+    if hover_model is None:
+        hover_model = uses_hover_model(kind, stiffness)
+    table = load_gains(gains_path)
+    loop = scenario_loop(scenario, seed, fl, hover=HoverConfig() if hover_model else None,
+                         z_v_limit_m_s2=table["z"].v_limit)
     rec_m, rec_u, rec_v, rec_w, rec_g = [], [], [], [], []  # lists: cheaper per step than array rows
     readers = [_gain_reader(c) for c in ctrls]
     r_roll, r_pitch, r_yaw, r_z = readers
@@ -244,9 +271,9 @@ def run_scenario(scenario: Scenario, kind: str, seed: int = 0, fql: FQLConfig | 
                     {ch: g_rec[:, i] for i, ch in enumerate(PAPER_CHANNELS)}, diverged=diverged,
                     nonfinite_events=sum(c.input_guard.nonfinite_events for c in ctrls),
                     events=list(loop.events.fired))
-    table = load_gains(gains_path)
     res.diagnostics = {ch: learner_diagnostics(c, g_rec[:, i], table[ch].guard)
                        for i, (ch, c) in enumerate(zip(PAPER_CHANNELS, ctrls))}
+    res.diagnostics["z"]["fl_mass_ratio_final"] = loop.fl.m / loop.nominal.mass_kg
     res.metrics = run_metrics(scenario, res)
     return res
 

@@ -103,8 +103,12 @@ def test_compare_command_writes_csv_and_figures(tmp_path, capsys):
         rows = list(csv.DictReader(fh))
     assert list(rows[0].keys()) == ["scenario", "controller", "channel", "seed", "rmse", "so", "settling_s", "tv",
                                     "gamma_final", "tau_final_s", "kappa_final", "projections", "guard_violations",
-                                    "mean_abs_action"]
+                                    "mean_abs_action", "fl_mass_ratio_final"]
     assert len(rows) == 2 * 5 * 4
+    # the FL's mass: the paper's nominal one, except fql-stiffness's estimate (z row only)
+    z_ratio = {(r["scenario"], r["controller"]): float(r["fl_mass_ratio_final"]) for r in rows if r["channel"] == "z"}
+    assert all(v == 1.0 for (_, c), v in z_ratio.items() if c != "fql-stiffness")
+    assert z_ratio[("disturbed", "fql-stiffness")] > 1.03  # the +15 % mass of the disturbed plant, 3 s in
     assert all(r["guard_violations"] in ("0", "0.0") for r in rows if r["controller"] != "pid")
     assert {r["controller"] for r in rows} == set(KINDS)
     for name in ("tracking_nominal", "controls_disturbed", "wind_disturbed", "membership", "rmse_windows_nominal"):

@@ -26,6 +26,11 @@ docs/controllers.md "FQL-stiffness", numbers in docs/results.md):
   (``eta``, discount ``sigma``, exploration ``epsilon`` per decision, no pure-exploration
   phase: exploring with a load on would cost the flight) then keeps or unlearns it.
   ``eta = 0`` is the fuzzy rules alone.
+* **The FL's mass re-estimated** (``adapt_hover``, in ``fqlsni compare``): a heavier vehicle
+  than the model takes a steady ``(m / m_hat - 1) g`` of the z channel's authority just to
+  hover and leaves it as an offset; the agent's hover-thrust estimator
+  (:mod:`offboard.control.hover_model`) removes both. A model estimate, not a gain: the guard
+  boxes and limits are untouched. In flight the agent's hover estimate does this for every kind.
 * Every request goes through ``SNIController.set_gains`` -> the NI guard box of gains.toml
   ``[ch.guard]``, the one place that bounds every learner.
 
@@ -66,6 +71,10 @@ class StiffnessConfig:
     adapt_gamma: bool = True
     prior: bool = True
     windowed_reward: bool = True
+    # `fqlsni compare`: the FL's mass re-estimated in flight (offboard.control.hover_model, the
+    # agent's hover-thrust estimator). In `fqlsni fly` the agent's own hover estimate does this
+    # for every controller, so the switch has no effect there.
+    adapt_hover: bool = True
 
     def __post_init__(self) -> None:
         for name in ("window_s", "decision_s", "rate_per_s", "offset_fraction", "prior_q", "j_floor_fraction"):

@@ -158,8 +158,8 @@ def _observe_and_probe(link, rec: LinkRecorder, cfg: CheckConfig) -> CheckRun:
 
         promise = _promise(link, monitor, th)
         values, errors = _read_params(link, th)
-        sig_probe = checks_signing.probe_signing(link, th.link.request_timeout_s,
-                                                 min(th.link.request_retries, 3))
+        # every configured retry: on a 20 %-loss link 4 tries all fail 1.7 % of the time, 9 tries 1e-4
+        sig_probe = checks_signing.probe_signing(link, th.link.request_timeout_s, th.link.request_retries)
         req = offboard_probe.Requests(th.link.request_timeout_s, th.link.request_retries)
         outcomes, armed_seen = offboard_probe.run_offboard_acceptance(link, th.offboard, req)
         arm_check = None

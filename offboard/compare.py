@@ -238,7 +238,7 @@ def run_scenario(scenario: Scenario, kind: str, seed: int = 0, fql: FQLConfig | 
     if hover_model is None:
         hover_model = uses_hover_model(kind, stiffness)
     table = load_gains(gains_path)
-    loop = scenario_loop(scenario, seed, fl, hover=HoverConfig() if hover_model else None,
+    loop = scenario_loop(scenario, seed, fl, hover=HoverConfig(rate_hz=1.0 / dt) if hover_model else None,
                          z_v_limit_m_s2=table["z"].v_limit)
     rec_m, rec_u, rec_v, rec_w, rec_g = [], [], [], [], []  # lists: cheaper per step than array rows
     readers = [_gain_reader(c) for c in ctrls]

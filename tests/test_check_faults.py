@@ -68,10 +68,10 @@ CASES = {
                          "telemetry.EXTENDED_SYS_STATE"}),
     "link_delay_150ms": (FaultConfig(link_delay_ms=150.0),
                          {"timesync.rtt_p50", "timesync.rtt_p99"}, set()),
-    "com_of_loss_t_0": (FaultConfig(param_overrides={"COM_OF_LOSS_T": 0.0}),
-                        {"params.COM_OF_LOSS_T"}, set()),
-    "com_obl_rc_act_disarm": (FaultConfig(param_overrides={"COM_OBL_RC_ACT": 7}),
-                              {"params.COM_OBL_RC_ACT"}, set()),
+    # two parameter faults on one vehicle: each fails its own check, nothing else fails
+    "com_of_loss_t_0+com_obl_rc_act_disarm": (
+        FaultConfig(param_overrides={"COM_OF_LOSS_T": 0.0, "COM_OBL_RC_ACT": 7}),
+        {"params.COM_OF_LOSS_T", "params.COM_OBL_RC_ACT"}, set()),
     # no fused position: POSCTL cannot arm, so the vehicle never gets ready (exit 3), and the
     # measurements taken anyway say why
     "ekf2_ev_ctrl_0": (FaultConfig(param_overrides={"EKF2_EV_CTRL": 0}),

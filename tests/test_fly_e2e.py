@@ -73,9 +73,12 @@ def _check_flight(log_dir: Path, rc: int, out: str, mission: str, controller: st
     assert "RMSE" in out and "wrote" in out
 
 
+# `square` with every controller (its flights are shared with the overshoot test); `paper` with
+# the paper's learner and the Z-N PID: sni and fuzzy-sni are the same SNI law as fql-sni (fixed
+# and fuzzy-scheduled gains), flown in `square` above and over the paper's references offline
 @pytest.mark.timeout(90)
-@pytest.mark.parametrize("mission", ["square", "paper"])
-@pytest.mark.parametrize("controller", ["fql-sni", "fuzzy-sni", "sni", "pid"])
+@pytest.mark.parametrize("mission,controller", [("square", c) for c in ("fql-sni", "fuzzy-sni", "sni", "pid")]
+                         + [("paper", "fql-sni"), ("paper", "pid")])
 def test_mission_flies_end_to_end(tmp_path, tmp_path_factory, mission, controller):
     """`square` at full length (shared with the overshoot test), `paper` with its track phases at 30 %."""
     if mission == "square":
